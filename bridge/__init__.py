@@ -1,0 +1,1 @@
+"""The thin numpy bridge to serial hardware (numpy + pyserial only); see DESIGN.md."""

@@ -1,0 +1,1 @@
+"""Task distributions and data built from the MJX models and from recorded data; see DESIGN.md."""
