@@ -31,7 +31,6 @@ class Demo:
     finite: bool
     extra: dict = dataclasses.field(default_factory=dict)
     robot: object = None
-    first_state: object = None
 
 
 def _run(fn, *args):
@@ -79,7 +78,6 @@ def demo_exo3(seconds: float = 4.0, n_users: int = 4) -> Demo:
         [f"{h:.0f} cm, {m:.0f} kg" for h, m in zip(heights, masses, strict=True)],
         {"tracking_rmse_deg": float(err), "peak_pressure_psi": float(np.abs(pressure).max())},
         n_users, T, wall, bool(np.all(np.isfinite(q))), robot=robot,
-        first_state=robot.reset(jax.random.PRNGKey(0)),
     )
 
 
@@ -127,7 +125,6 @@ def demo_elbow1(seconds: float = 8.0) -> Demo:
         labels,
         {f"rms_interaction_nm[{lab}]": float(r) for lab, r in zip(labels, rms, strict=True)},
         4, T, wall, bool(np.all(np.isfinite(th))), robot=robot,
-        first_state=robot.reset(jax.random.PRNGKey(0)),
     )
 
 
@@ -157,7 +154,6 @@ def demo_fes_elbow(seconds: float = 6.0) -> Demo:
         [f"triceps {p:.0f} µs" for p in pw],
         {f"angle_at_2.9s_deg[{p:.0f}us]": float(np.rad2deg(phi[k, i])) for i, p in enumerate(pw)},
         4, T, wall, bool(np.all(np.isfinite(phi))), robot=robot,
-        first_state=robot.reset(jax.random.PRNGKey(0)),
     )
 
 
@@ -185,7 +181,6 @@ def demo_laparoscope(seconds: float = 6.0, n: int = 8) -> Demo:
         [f"target {i}" for i in range(n)],
         {"final_distance_mm_mean": float(dist[-1].mean() * 1000), "reached_within_15mm": float((dist[-1] < 0.015).mean())},
         n, T, wall, bool(np.all(np.isfinite(q))), robot=robot,
-        first_state=robot.reset(jax.random.PRNGKey(0)),
     )
 
 
@@ -224,7 +219,7 @@ def demo_diffdrive(seconds: float = 20.0, n: int = 6, n_obstacles: int = 5) -> D
         {"final_distance_m_mean": float(dist[-1].mean()), "collision_fraction": float(coll.mean())},
         n, T, wall, bool(np.all(np.isfinite(xy))),
         extra={"mocap_xy": mocap, "obstacle_radius_m": c.obstacle_radius_m, "body_radius_m": c.body_radius_m},
-        robot=robot, first_state=robot.reset(jax.random.PRNGKey(0)),
+        robot=robot,
     )
 
 

@@ -227,7 +227,8 @@ def with_human_torque(state: State, tau) -> State:
 def payloads(robot: Elbow1, payload_kg) -> tuple[mjx.Model, mjx.Model]:
     """Batched model for payload masses (n,) kg; returns (model, in_axes) for `vmap`."""
     payload_kg = jnp.atleast_1d(jnp.asarray(payload_kg, jnp.float32))
-    if payload_kg.ndim != 1 or bool(jnp.any(payload_kg < 0)):
+    concrete = not isinstance(payload_kg, jax.core.Tracer)
+    if payload_kg.ndim != 1 or (concrete and bool(jnp.any(payload_kg < 0))):
         raise ValueError(f"payload_kg must be a 1-D array of non-negative masses, got {payload_kg}")
     m = robot.mjx_model
     body = robot.mj_model.body("payload").id

@@ -211,7 +211,8 @@ def users(robot: Exo3, height_cm, mass_kg, load_kg=None) -> tuple[mjx.Model, mjx
     if load_kg is None:
         load_kg = jnp.full(n, robot.config.load_kg, jnp.float32)
     load_kg = jnp.broadcast_to(jnp.asarray(load_kg, jnp.float32), (n,))
-    if jnp.any(height_cm < 100) or jnp.any(height_cm > 230):
+    concrete = not isinstance(height_cm, jax.core.Tracer)
+    if concrete and (bool(jnp.any(height_cm < 100)) or bool(jnp.any(height_cm > 230))):
         raise ValueError("height_cm must be a body height in centimetres (100–230)")
     seg = arm_segments(height_cm / 100.0, mass_kg)
     m = robot.mjx_model

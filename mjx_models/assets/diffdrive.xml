@@ -9,6 +9,7 @@
     <geom contype="0" conaffinity="0" density="0"/>
   </default>
   <worldbody>
+    <camera name="overview" pos="1.0 -1.0 0.8" mode="targetbody" target="chassis"/>
     <light pos="0 0 4" dir="0 0 -1"/>
     <geom name="floor" type="plane" size="{arena} {arena} 0.1" contype="1" conaffinity="1" rgba="0.8 0.8 0.8 1"/>
     <body name="chassis" pos="0 0 {wheel_r}">

@@ -10,6 +10,7 @@
     <geom contype="0" conaffinity="0" density="0"/>
   </default>
   <worldbody>
+    <camera name="overview" pos="0.9 -0.9 0.3" mode="targetbody" target="exo_link"/>
     <light pos="0.5 -1.5 2" dir="-0.2 0.6 -1"/>
     <geom name="upper_arm" type="capsule" fromto="0 0 0.3 0 0 0" size="0.04" rgba="0.9 0.75 0.65 1"/>
     <body name="exo_link">

@@ -12,6 +12,7 @@
     <site size="0.012" rgba="0.9 0.6 0.1 1"/>
   </default>
   <worldbody>
+    <camera name="overview" pos="1.6 -1.3 1.4" mode="targetbody" target="upper_arm"/>
     <light pos="0 -1.5 2.5" dir="0 0.5 -1"/>
     <geom name="floor" type="plane" size="2 2 0.1" pos="0 0 0" rgba="0.85 0.85 0.85 1"/>
     <geom name="torso" type="box" size="0.12 0.08 0.25" pos="0 -0.2 1.15" rgba="0.6 0.6 0.7 1"/>

@@ -10,6 +10,7 @@
     <geom contype="0" conaffinity="0" density="0"/>
   </default>
   <worldbody>
+    <camera name="overview" pos="-0.15 -0.7 0.8" mode="targetbody" target="forearm"/>
     <light pos="0 0 2" dir="0 0 -1"/>
     <geom name="table" type="box" size="0.5 0.5 0.01" pos="0 0 -0.05" rgba="0.85 0.85 0.85 1"/>
     <geom name="upper_arm" type="capsule" fromto="0 0 0 -0.3 0 0" size="0.04" rgba="0.9 0.75 0.65 1"/>
