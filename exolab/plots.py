@@ -17,6 +17,7 @@ def _lines(ax, t, y, labels, ylabel, title=None, style="-"):
     for i, lab in enumerate(labels):
         ax.plot(t, y[:, i], style, lw=1.2, label=lab, color=f"C{i}")
     ax.set_ylabel(ylabel)
+    ax.set_xlabel("time (s)")
     if title:
         ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
@@ -96,9 +97,6 @@ def plot_demo(d: Demo, path: pathlib.Path) -> pathlib.Path:
     """Write the 2×2 figure of demo `d` to `path` (PNG)."""
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
     PLOTTERS[d.model](d, axes.ravel())
-    for ax in axes.ravel()[-2:]:
-        if ax.axison and ax.get_xlabel() == "":
-            ax.set_xlabel("time (s)")
     fig.suptitle(f"{d.model}: {d.description}", fontsize=11)
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -1,0 +1,58 @@
+"""The `exolab` CLI: --help everywhere, `models`, and `simulate` on a small subset."""
+
+import json
+import subprocess
+import sys
+
+import matplotlib.pyplot as plt
+import pytest
+
+from exolab.cli import build_parser, main
+from mjx_models import ALL_MODELS
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["simulate", "--help"], ["models", "--help"]])
+def test_help_on_every_subcommand(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 0
+    assert "usage: exolab" in capsys.readouterr().out
+
+
+def test_every_subcommand_has_help_text():
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    for name, parser in sub.choices.items():
+        assert parser.description, name
+
+
+def test_module_entry_point_runs():
+    out = subprocess.run([sys.executable, "-m", "exolab.cli", "--help"], capture_output=True, text=True, check=True)
+    assert "simulate" in out.stdout and "models" in out.stdout
+
+
+def test_models_lists_every_robot(capsys):
+    assert main(["models"]) == 0
+    out = capsys.readouterr().out
+    for name in ALL_MODELS:
+        assert f"{name}: obs" in out
+
+
+def test_simulate_writes_table_plot_and_json(tmp_path, capsys):
+    assert main(["simulate", "--models", "fes_elbow", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "fes_elbow" in out and "env-steps/s" in out
+    img = plt.imread(tmp_path / "fes_elbow.png")
+    assert img.shape[0] > 400 and img.shape[1] > 600
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary[0]["model"] == "fes_elbow" and summary[0]["finite"]
+    render = summary[0]["render"]
+    if render.endswith(".png"):  # offscreen rendering worked: it must be a real frame
+        frame = plt.imread(render)
+        assert frame.shape[:2] == (360, 480) and frame[..., :3].std() > 0.01
+    else:
+        assert render.startswith("offscreen rendering"), render
+
+
+def test_simulate_rejects_unknown_model(capsys):
+    assert main(["simulate", "--models", "exo4", "--no-render"]) == 2
+    assert "choose from" in capsys.readouterr().err
