@@ -87,8 +87,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--models", default="", help=f"comma-separated subset of: {', '.join(ALL_MODELS)}")
     s.add_argument("--no-render", action="store_true", help="skip the offscreen rendered frames")
     s.set_defaults(fn=cmd_simulate)
-    m = sub.add_parser("models", help="list the robots with their sizes and sensors",
-                       description="List every robot of the registry: observation/action sizes, control period, sensors.")
+    m = sub.add_parser(
+        "models",
+        help="list the robots with their sizes and sensors",
+        description="List every robot of the registry: observation/action sizes, control period, sensors.",
+    )
     m.add_argument("--config", action="store_true", help="also print each default config")
     m.set_defaults(fn=cmd_models)
     return p

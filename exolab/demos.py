@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_models import diffdrive, elbow1, exo3, fes_elbow, laparoscope, load
+from mjx_models import elbow1, exo3, fes_elbow, laparoscope, load
 
 
 @dataclasses.dataclass
@@ -179,7 +179,10 @@ def demo_laparoscope(seconds: float = 6.0, n: int = 8) -> Demo:
         {"distance_mm": dist * 1000, "roll_deg": np.rad2deg(q[..., 0]), "pitch_deg": np.rad2deg(q[..., 1]),
          "insertion_mm": q[..., 2] * 1000},
         [f"target {i}" for i in range(n)],
-        {"final_distance_mm_mean": float(dist[-1].mean() * 1000), "reached_within_15mm": float((dist[-1] < 0.015).mean())},
+        {
+            "final_distance_mm_mean": float(dist[-1].mean() * 1000),
+            "reached_within_15mm": float((dist[-1] < 0.015).mean()),
+        },
         n, T, wall, bool(np.all(np.isfinite(q))), robot=robot,
     )
 

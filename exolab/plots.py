@@ -28,7 +28,8 @@ def plot_exo3(d: Demo, ax_grid):
     for j, ax in enumerate(ax_grid[:3]):
         _lines(ax, d.time, d.series["q_deg"][..., j], d.labels, "angle (deg)", names[j])
         ax.plot(d.time, d.series["q_ref_deg"][:, 0, j], "k--", lw=1, label="reference")
-    _lines(ax_grid[3], d.time, d.series["pressure_psi"][..., 0], d.labels, "pressure (psi)", "shoulder flexion pressure")
+    pressure = d.series["pressure_psi"][..., 0]
+    _lines(ax_grid[3], d.time, pressure, d.labels, "pressure (psi)", "shoulder flexion pressure")
     ax_grid[0].legend(fontsize=7)
 
 

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from mjx_models import diffdrive, elbow1, exo3, fes_elbow, laparoscope
 from mjx_models.base import MjxRobot

@@ -72,7 +72,8 @@ def _transparency(robot, params_vec, on, payload, steps):
     def body(carry, t):
         s, filt = carry
         ref = jnp.deg2rad(60.0 - 40.0 * jnp.cos(jnp.pi * t))
-        tau_h = 20.0 * (ref - s.obs[2]) - 1.0 * s.obs[3] + 9.81 * c.forearm_mass_kg * c.forearm_com_m * jnp.sin(s.obs[2])
+        own_gravity = 9.81 * c.forearm_mass_kg * c.forearm_com_m * jnp.sin(s.obs[2])
+        tau_h = 20.0 * (ref - s.obs[2]) - 1.0 * s.obs[3] + own_gravity
         s = E.with_human_torque(s, tau_h)
         cur, filt = robot.admittance_controller(params, filt, s.obs)
         s = robot.step_with(m, s, on * cur)
