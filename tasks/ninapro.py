@@ -1,0 +1,84 @@
+"""NinaPro DB1 exercise 1 as a TaskSet: subject × movement tasks, repetitions as shots.
+
+Files `S{n}_A1_E1.mat` (scipy.io.loadmat): `emg` (N, 10) at 100 Hz, already
+rectified RMS (Otto Bock electrodes); `glove` (N, 22) CyberGlove raw sensor
+units; `restimulus` (relabelled movement 0..12, 0 = rest) and `rerepetition`
+(1..10). 13 subjects × 12 movements = 156 tasks with 10 shots. The inputs are
+the 10 EMG channels; the targets are the glove joints (all 22 by default, or a
+subset by index). At 100 Hz a 250 ms window is 25 samples.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import re
+
+import numpy as np
+import scipy.io
+
+from tasks.taskset import TaskSet, from_streams
+
+FS_HZ = 100.0
+N_MOVEMENTS = 12
+N_REPETITIONS = 10
+DEFAULT_DIR = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "ninapro_db1_e1"
+
+
+def subject_files(folder: str | pathlib.Path = DEFAULT_DIR) -> dict[int, pathlib.Path]:
+    """subject number -> its .mat file; a clear error if the folder holds none."""
+    folder = pathlib.Path(folder)
+    files = {int(m.group(1)): p for p in folder.glob("S*_A1_E1.mat") if (m := re.match(r"S(\d+)_A1_E1", p.stem))}
+    if not files:
+        raise FileNotFoundError(
+            f"no NinaPro DB1 files S<n>_A1_E1.mat in {folder}; put the exercise-1 .mat files there "
+            "(see shared/data/README.md) or pass the folder that holds them"
+        )
+    return dict(sorted(files.items()))
+
+
+def load_subject(path: str | pathlib.Path) -> dict[str, np.ndarray]:
+    """emg (N, 10) float32, glove (N, 22) float32, restimulus (N,), rerepetition (N,) int."""
+    d = scipy.io.loadmat(path)
+    missing = [k for k in ("emg", "glove", "restimulus", "rerepetition") if k not in d]
+    if missing:
+        raise ValueError(f"{path} is not a NinaPro DB1 file: keys {missing} missing")
+    return {
+        "emg": d["emg"].astype(np.float32),
+        "glove": d["glove"].astype(np.float32),
+        "restimulus": d["restimulus"].ravel().astype(np.int32),
+        "rerepetition": d["rerepetition"].ravel().astype(np.int32),
+    }
+
+
+def segments(rec: dict[str, np.ndarray], movement: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The 10 repetitions of `movement` as (emg (L, 10), glove (L, 22)) pairs, in repetition order."""
+    out = []
+    for rep in range(1, N_REPETITIONS + 1):
+        idx = np.flatnonzero((rec["restimulus"] == movement) & (rec["rerepetition"] == rep))
+        if idx.size == 0:
+            raise ValueError(f"movement {movement} repetition {rep} is missing")
+        sl = slice(idx.min(), idx.max() + 1)
+        out.append((rec["emg"][sl], rec["glove"][sl]))
+    return out
+
+
+def load_tasks(folder: str | pathlib.Path = DEFAULT_DIR, subjects: list[int] | None = None,
+               movements: list[int] | None = None, glove_channels: list[int] | None = None,
+               window: int = 25, horizon: int = 10) -> TaskSet:
+    """TaskSet of subject × movement tasks (task name 'S<subject>/M<movement>'), 10 shots each."""
+    files = subject_files(folder)
+    subjects = list(files) if subjects is None else subjects
+    unknown = sorted(set(subjects) - set(files))
+    if unknown:
+        raise ValueError(f"subjects {unknown} not in {folder}; available: {list(files)}")
+    movements = list(range(1, N_MOVEMENTS + 1)) if movements is None else movements
+    streams, names = [], []
+    for s in subjects:
+        rec = load_subject(files[s])
+        for mv in movements:
+            segs = segments(rec, mv)
+            if glove_channels is not None:
+                segs = [(x, y[:, glove_channels]) for x, y in segs]
+            streams.append(segs)
+            names.append(f"S{s}/M{mv}")
+    return from_streams(streams, window, horizon, task_names=tuple(names))
