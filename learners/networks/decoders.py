@@ -1,0 +1,157 @@
+"""The myoelectric study's decoders: attention CNN-LSTM and its Table I baselines.
+
+One interface for all four: `make_decoder(name, horizon, out_dim, **hparams)`
+returns a `Decoder` with `init(key, window) -> params` and
+`apply(params, window, targets=None, teacher_forcing=0.0, key=None) -> (T, D)`
+for one unbatched window (W, C); `vmap` over windows and tasks outside.
+`make_inference_fn(decoder)(params) -> fn(window)` is what gets jitted and
+exported.
+
+- `attention_cnn_lstm`: three-layer 1-D CNN encoder → K feature vectors a_j;
+  energy e_ij = vᵀ ReLU(W_h h_{i−1} + W_a a_j); α_i = softmax_j(e_ij);
+  context ĉ_i = Σ_j α_ij a_j; an LSTM decoder whose input is [linear
+  embedding of the previous output, ĉ_i] (teacher forcing with a ratio during
+  training) emits T positions of dimension D.
+- `bilstm`: bidirectional LSTM over the window → dense T·D.
+- `cnn_bilstm`: the CNN encoder, then a bidirectional LSTM → dense T·D.
+- `parallel_cnn_lstm` ("IBPA"): a CNN branch and an LSTM branch in parallel,
+  concatenated → dense T·D.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+class CNNEncoder(nn.Module):
+    """Three conv layers (kernel 5, ReLU), the last two with stride 2: (W, C) -> (K, features)."""
+
+    features: int = 32
+
+    @nn.compact
+    def __call__(self, x):
+        x = nn.relu(nn.Conv(self.features, (5,), padding="SAME")(x))
+        x = nn.relu(nn.Conv(self.features, (5,), strides=(2,), padding="SAME")(x))
+        return nn.relu(nn.Conv(self.features, (5,), strides=(2,), padding="SAME")(x))
+
+
+class AttentionCNNLSTM(nn.Module):
+    horizon: int
+    out_dim: int
+    features: int = 32
+    hidden: int = 64
+    embed: int = 16
+
+    @nn.compact
+    def __call__(self, x, targets=None, teacher_forcing=0.0, key=None):
+        a = CNNEncoder(self.features)(x)  # (K, F)
+        att_a = nn.Dense(self.hidden, use_bias=False, name="att_a")(a)  # W_a a_j, (K, H)
+        att_h = nn.Dense(self.hidden, name="att_h")
+        att_v = nn.Dense(1, use_bias=False, name="att_v")
+        embed = nn.Dense(self.embed, name="embed")
+        cell = nn.OptimizedLSTMCell(self.hidden, name="decoder")
+        head = nn.Dense(self.out_dim, name="head")
+        carry = cell.initialize_carry(jax.random.PRNGKey(0), (self.features + self.embed,))
+        use_teacher = jnp.zeros(self.horizon, bool)
+        if targets is not None and key is not None:
+            use_teacher = jax.random.uniform(key, (self.horizon,)) < teacher_forcing
+        prev = jnp.zeros(self.out_dim, x.dtype)
+        outputs = []
+        # T is small and static: an unrolled loop keeps the flax module simple and is fused by XLA
+        for i in range(self.horizon):
+            h = carry[1]
+            e = att_v(nn.relu(att_a + att_h(h)))[:, 0]  # (K,)
+            alpha = jax.nn.softmax(e)
+            context = alpha @ a
+            carry, out = cell(carry, jnp.concatenate([embed(prev), context]))
+            y = head(out)
+            outputs.append(y)
+            prev = jnp.where(use_teacher[i], targets[i], y) if targets is not None else y
+        return jnp.stack(outputs)
+
+
+class BiLSTM(nn.Module):
+    horizon: int
+    out_dim: int
+    hidden: int = 64
+    use_cnn: bool = False
+    features: int = 32
+
+    @nn.compact
+    def __call__(self, x, targets=None, teacher_forcing=0.0, key=None):
+        del targets, teacher_forcing, key
+        if self.use_cnn:
+            x = CNNEncoder(self.features)(x)
+        rnn = nn.Bidirectional(nn.RNN(nn.OptimizedLSTMCell(self.hidden)), nn.RNN(nn.OptimizedLSTMCell(self.hidden)))
+        h = rnn(x[None])[0]  # (W, 2H)
+        feat = jnp.concatenate([h[-1, : self.hidden], h[0, self.hidden :]])
+        return nn.Dense(self.horizon * self.out_dim)(feat).reshape(self.horizon, self.out_dim)
+
+
+class ParallelCNNLSTM(nn.Module):
+    horizon: int
+    out_dim: int
+    hidden: int = 64
+    features: int = 32
+
+    @nn.compact
+    def __call__(self, x, targets=None, teacher_forcing=0.0, key=None):
+        del targets, teacher_forcing, key
+        cnn = CNNEncoder(self.features)(x).mean(axis=0)
+        lstm = nn.RNN(nn.OptimizedLSTMCell(self.hidden))(x[None])[0, -1]
+        feat = nn.relu(nn.Dense(self.hidden)(jnp.concatenate([cnn, lstm])))
+        return nn.Dense(self.horizon * self.out_dim)(feat).reshape(self.horizon, self.out_dim)
+
+
+_MODULES: dict[str, Callable[..., nn.Module]] = {
+    "attention_cnn_lstm": AttentionCNNLSTM,
+    "bilstm": BiLSTM,
+    "cnn_bilstm": lambda **kw: BiLSTM(use_cnn=True, **kw),
+    "parallel_cnn_lstm": ParallelCNNLSTM,
+}
+DECODERS = tuple(_MODULES)
+
+
+@dataclasses.dataclass(frozen=True)
+class Decoder:
+    """A decoder network: its description (serialisable) and pure init/apply functions."""
+
+    name: str
+    horizon: int
+    out_dim: int
+    hparams: dict[str, Any]
+    module: nn.Module
+
+    def init(self, key, window) -> Any:
+        """Parameters for windows shaped like `window` (W, C)."""
+        return self.module.init(key, jnp.asarray(window))
+
+    def apply(self, params, window, targets=None, teacher_forcing: float = 0.0, key=None):
+        """Future positions (T, D) for one window (W, C); targets (T, D) enable teacher forcing."""
+        return self.module.apply(params, window, targets, teacher_forcing, key)
+
+    def describe(self) -> dict[str, Any]:
+        """JSON description that `make_decoder(**desc)` rebuilds."""
+        return {"name": self.name, "horizon": self.horizon, "out_dim": self.out_dim, **self.hparams}
+
+
+def make_decoder(name: str, horizon: int, out_dim: int, **hparams) -> Decoder:
+    """Build decoder `name` (one of DECODERS) predicting `horizon` future samples of `out_dim` values."""
+    if name not in _MODULES:
+        raise ValueError(f"unknown decoder {name!r}; choose one of {', '.join(DECODERS)}")
+    return Decoder(name, horizon, out_dim, dict(hparams), _MODULES[name](horizon=horizon, out_dim=out_dim, **hparams))
+
+
+def make_inference_fn(decoder: Decoder):
+    """params -> fn(window (W, C)) -> (T, D); the function to jit and export."""
+
+    def make(params):
+        return lambda window: decoder.apply(params, window)
+
+    return make

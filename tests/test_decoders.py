@@ -1,0 +1,67 @@
+"""Decoders: shapes, jitted vmap over tasks, and each fits a small synthetic task with plain Adam."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from learners.networks.decoders import DECODERS, make_decoder, make_inference_fn
+
+W, C, T, D = 40, 6, 5, 3
+
+
+def _sine_task(key, n):
+    """Windows of phase-shifted sines; targets = the next T samples of the first D channels."""
+    k1, k2 = jax.random.split(key)
+    phase = jax.random.uniform(k1, (n, 1, 1), maxval=2 * jnp.pi)
+    freq = jax.random.uniform(k2, (n, 1, 1), minval=0.05, maxval=0.15)
+    t = jnp.arange(W + T)[None, :, None]
+    sig = jnp.sin(freq * t * (1 + jnp.arange(C)[None, None, :] * 0.2) + phase)
+    return sig[:, :W], sig[:, W:, :D]
+
+
+@pytest.mark.parametrize("name", DECODERS)
+def test_shapes_under_vmap_over_tasks(name):
+    dec = make_decoder(name, horizon=T, out_dim=D)
+    params = dec.init(jax.random.PRNGKey(0), jnp.zeros((W, C)))
+    x = jnp.zeros((4, 7, W, C))  # tasks × windows
+    y = jax.jit(jax.vmap(jax.vmap(make_inference_fn(dec)(params))))(x)
+    assert y.shape == (4, 7, T, D) and np.all(np.isfinite(np.asarray(y)))
+    assert make_decoder(**dec.describe()).describe() == dec.describe()
+
+
+@pytest.mark.parametrize("name", DECODERS)
+def test_adam_fits_a_synthetic_task_well_below_the_mean(name):
+    dec = make_decoder(name, horizon=T, out_dim=D)
+    x, y = _sine_task(jax.random.PRNGKey(1), 256)
+    params = dec.init(jax.random.PRNGKey(0), x[0])
+    opt = optax.adam(3e-3)
+
+    def loss(p, xb, yb, key):
+        keys = jax.random.split(key, xb.shape[0])
+        pred = jax.vmap(lambda a, b, k: dec.apply(p, a, b, 0.5, k))(xb, yb, keys)
+        return jnp.mean((pred - yb) ** 2)
+
+    @jax.jit
+    def train(params, key):
+        def step(carry, k):
+            p, s = carry
+            idx = jax.random.choice(k, 256, (64,), replace=False)
+            g = jax.grad(loss)(p, x[idx], y[idx], k)
+            u, s = opt.update(g, s, p)
+            return (optax.apply_updates(p, u), s), None
+
+        return jax.lax.scan(step, (params, opt.init(params)), jax.random.split(key, 300))[0][0]
+
+    params = train(params, jax.random.PRNGKey(2))
+    xt, yt = _sine_task(jax.random.PRNGKey(9), 128)
+    pred = jax.vmap(make_inference_fn(dec)(params))(xt)
+    mse = float(jnp.mean((pred - yt) ** 2))
+    baseline = float(jnp.mean((yt - yt.mean(axis=(0, 1))) ** 2))
+    assert mse < 0.2 * baseline, f"{name}: test MSE {mse:.4f} vs predicting the mean {baseline:.4f}"
+
+
+def test_unknown_decoder_is_rejected():
+    with pytest.raises(ValueError, match="choose one of"):
+        make_decoder("transformer", 5, 3)
