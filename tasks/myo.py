@@ -1,0 +1,307 @@
+"""The 112-task myoelectric dataset simulated on exo3: 8 users × 14 movements × 5 repetitions.
+
+Per repetition: the user's arm (Winter segments for their height and mass,
+0 or 1 kg in the hand) performs a minimum-jerk reach and return at the user's
+own pace and joint order, assisted by exo3's PD + gravity compensation at
+`assistance` strength; the wearer's muscles supply the rest (a human PD +
+gravity feed-forward, applied as joint torque in MJX). The recorded human
+torque — by construction the arm's inverse dynamics minus the exoskeleton's
+torque and passive forces — is split over 9 muscles by signed moment arms,
+scaled by user-specific gains, delayed backwards by the electromechanical
+delay (EMG precedes motion), and turned into raw EMG at 1925.125 Hz:
+activation-modulated band-limited noise, with fatigue (amplitude up, spectrum
+down) growing through each session, crosstalk between neighbouring
+electrodes, electrode shifts of up to 10 mm between the 4 sessions, 50 Hz
+mains interference and sensor noise. Gyroscopes come from MJX's gyro sensors
+(±250 dps) resampled to 148.148 Hz; encoders at 500 Hz.
+
+`make_dataset(config, key)` returns a `MyoDataset`: the fused, processed
+TaskSet (signals N × 21: 9 EMG envelopes, 9 gyro channels, 3 encoders at the
+EMG rate; targets: the 3 joint angles) plus per-task metadata and, on
+request, the raw streams. Deterministic from the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.signal
+
+from mjx_models import exo3
+from tasks import signals as S
+from tasks.taskset import TaskSet, from_streams
+
+MUSCLES = (
+    "biceps_brachii", "deltoideus_medius", "deltoideus_anterior", "brachialis", "brachioradialis",
+    "pectoralis_major_clavicular", "triceps_brachii", "deltoideus_posterior", "trapezius_descendens",
+)
+# signed moment arms (m) of each muscle about (shoulder flexion, shoulder abduction, elbow flexion)
+MOMENT_ARMS = np.array([
+    [0.010, 0.000, 0.035],    # biceps brachii
+    [0.000, 0.030, 0.000],    # deltoideus medius
+    [0.030, 0.010, 0.000],    # deltoideus anterior
+    [0.000, 0.000, 0.025],    # brachialis
+    [0.000, 0.000, 0.040],    # brachioradialis
+    [0.025, -0.010, 0.000],   # pectoralis major, clavicular head
+    [-0.010, 0.000, -0.030],  # triceps brachii
+    [-0.030, 0.005, 0.000],   # deltoideus posterior
+    [0.000, 0.020, 0.000],    # trapezius descendens
+]).T  # (3, 9)
+JOINT_SETS = ((2,), (0,), (1,), (0, 1), (0, 2), (1, 2), (0, 1, 2))  # E, SF, SA, the three pairs, all three
+MOVEMENTS = tuple(
+    ("+".join(exo3.JOINTS[j] for j in js) + (" 1kg" if load else ""), js, load)
+    for load in (0.0, 1.0) for js in JOINT_SETS
+)
+AMPLITUDE_DEG = np.array([70.0, 60.0, 90.0])  # reach amplitude per joint
+MAX_TORQUE_NM = np.array([30.0, 30.0, 15.0])  # joint torque at which a muscle is fully active
+
+
+@dataclasses.dataclass(frozen=True)
+class MyoConfig:
+    n_users: int = 8
+    n_reps: int = 5
+    n_sessions: int = 4
+    move_s: tuple[float, float] = (0.9, 1.6)  # range of users' movement duration (pace)
+    rest_s: float = 0.4
+    hold_s: float = 0.4
+    assistance: float = 0.5  # fraction of the PD + gravity law the exoskeleton supplies
+    max_shift_mm: float = 10.0
+    emd_s: tuple[float, float] = (0.04, 0.09)  # electromechanical delay range
+    gain_spread: float = 0.7  # log-normal spread of users' muscle gains
+    mains_mv: float = 0.01
+    noise_mv: float = 0.01
+    window: int = 481  # 250 ms at 1925.125 Hz
+    horizon: int = 100  # future target samples (52 ms) ...
+    target_stride: int = 20  # ... of which every 20th: T = 5
+
+
+def default_config() -> MyoConfig:
+    """The study's full scale."""
+    return MyoConfig()
+
+
+def small_config() -> MyoConfig:
+    """Same 8 × 14 × 5 structure with quicker movements, for tests and CI."""
+    return MyoConfig(move_s=(0.5, 0.8), rest_s=0.2, hold_s=0.2)
+
+
+@dataclasses.dataclass
+class MyoDataset:
+    tasks: TaskSet
+    user: np.ndarray  # (112,) user index
+    movement: np.ndarray  # (112,) movement index 0..13
+    loaded: np.ndarray  # (112,) bool
+    users: list[dict]  # per-user anthropometrics and traits
+    raw: list | None = None  # raw[task][shot] = dict(emg, gyro, encoders) when keep_raw
+
+
+def sample_users(key, n: int = 8) -> list[dict]:
+    """The study's cohort: ages 24–30, heights 156–186 cm, masses 48–92 kg, two women."""
+    rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel()[-1].item())
+    heights = np.linspace(156, 186, n) + rng.uniform(-2, 2, n)
+    bmi = rng.uniform(19.5, 26.5, n)
+    masses = np.clip(bmi * (heights / 100) ** 2, 48, 92)
+    female = np.zeros(n, bool)
+    female[np.argsort(heights)[:2]] = True
+    users = []
+    for i in range(n):
+        users.append({
+            "height_cm": float(heights[i]), "mass_kg": float(masses[i]), "age": int(rng.integers(24, 31)),
+            "female": bool(female[i]), "posture": "sitting" if rng.random() < 0.5 else "standing",
+            "seed": int(rng.integers(1 << 31)),
+        })
+    return users
+
+
+def _user_traits(user: dict, cfg: MyoConfig) -> dict:
+    """Physiology and habits drawn from the user's own seed."""
+    rng = np.random.default_rng(user["seed"])
+    return {
+        "pace": rng.uniform(*cfg.move_s),
+        "emd": rng.uniform(*cfg.emd_s),
+        "gains": np.exp(rng.normal(0.0, cfg.gain_spread, len(MUSCLES))),
+        "arms": MOMENT_ARMS * np.exp(rng.normal(0.0, 0.2, MOMENT_ARMS.shape)),
+        "cocontraction": rng.uniform(0.02, 0.12),
+        "amplitude": AMPLITUDE_DEG * rng.uniform(0.8, 1.1, 3),
+        "joint_lag": rng.uniform(0.0, 0.35, 3),  # strategy: which joint leads in combined movements
+        "crosstalk": rng.uniform(0.05, 0.25),
+        # where this user's electrodes sit over the muscles: each channel picks up a user-specific blend
+        "placement": np.eye(len(MUSCLES)) * (1 - (p := rng.uniform(0.2, 0.5)))
+        + p * rng.dirichlet(np.full(len(MUSCLES), 0.5), len(MUSCLES)),
+        "shifts_mm": rng.uniform(0.0, cfg.max_shift_mm, cfg.n_sessions),
+        "shift_dirs": rng.normal(0.0, 1.0, (cfg.n_sessions, len(MUSCLES))),
+        "session_of_movement": rng.permutation(np.arange(len(MOVEMENTS)) % cfg.n_sessions),
+        "lean_deg": 10.0 if user["posture"] == "sitting" else 0.0,
+    }
+
+
+def _simulate(robot, model, in_axes, params, n_steps):
+    """Batched closed-loop rollouts. params: dict of (B, ...) arrays; returns (q, gyro, tau_h) (B, n_steps, .)."""
+    dt = robot.dt
+    c = robot.config
+
+    def one(m, p):
+        s = robot.reset_with(m, jax.random.PRNGKey(0))
+        t_move = p["pace"]
+
+        def ref(t):
+            up = t - c.ctrl_dt - p["rest"] - p["lag"] * t_move
+            down = up - t_move - p["hold"]
+            s_up = jnp.clip(up / t_move, 0, 1)
+            s_dn = jnp.clip(down / t_move, 0, 1)
+            mj = lambda x: 10 * x**3 - 15 * x**4 + 6 * x**5  # noqa: E731
+            return p["q0"] + p["goal"] * (mj(s_up) - mj(s_dn))
+
+        def body(s, t):
+            q_ref = ref(t)
+            q_ref_d = (ref(t + dt) - ref(t - dt)) / (2 * dt)
+            g = robot.gravity_torque(m, s.data, q_ref)
+            tau_h = (1 - p["assist"]) * g + 40.0 * (q_ref - s.data.qpos) + 4.0 * (q_ref_d - s.data.qvel)
+            s = s.replace(data=s.data.replace(qfrc_applied=tau_h))
+            u = p["assist"] * robot.pd_control(m, s, q_ref, q_ref_d)
+            s = robot.step_with(m, s, u)
+            return s, (s.data.qpos, s.obs[6:15], tau_h)
+
+        return jax.lax.scan(body, s, jnp.arange(n_steps) * dt)[1]
+
+    p_axes = jax.tree.map(lambda _: 0, params)
+    return jax.jit(jax.vmap(one, in_axes=(in_axes, p_axes)))(model, params)
+
+
+def _band_noise(rng, n, sos):
+    return scipy.signal.sosfilt(sos, rng.normal(size=(n, len(MUSCLES))), axis=0)
+
+
+def _emg(rng, tau_h, fs_sim, n_emg, traits, fatigue, session, cfg: MyoConfig) -> np.ndarray:
+    """Raw EMG (n_emg, 9) in mV from human joint torques (T, 3) sampled at fs_sim."""
+    arms = traits["arms"]
+    drive = np.maximum(tau_h @ arms, 0.0) / (np.abs(arms).T @ MAX_TORQUE_NM)  # share of each muscle's capacity
+    act = np.clip(drive * traits["gains"] + traits["cocontraction"], 0.0, 1.0)
+    t_emg = np.arange(n_emg) / S.EMG_HZ
+    t_sim = np.arange(len(act)) / fs_sim
+    lead = np.stack([np.interp(t_emg + traits["emd"], t_sim, act[:, m]) for m in range(act.shape[1])], 1)
+    hi = _band_noise(rng, n_emg, S.bandpass_sos(S.EMG_HZ, 60.0, 450.0, 2))
+    lo = _band_noise(rng, n_emg, S.bandpass_sos(S.EMG_HZ, 20.0, 150.0, 2))
+    mix = 0.6 * fatigue
+    source = lead * (1.0 + 0.3 * fatigue) * (np.sqrt(1 - mix) * hi / hi.std() + np.sqrt(mix) * lo / lo.std()) * 0.5
+    shift = traits["shifts_mm"][session]
+    gain = np.clip(1.0 - 0.03 * shift * traits["shift_dirs"][session], 0.3, 1.7)
+    xtalk = traits["crosstalk"] * (1.0 + shift / cfg.max_shift_mm)
+    n = len(MUSCLES)
+    C = np.eye(n) + xtalk * (np.eye(n, k=1) + np.eye(n, k=-1) + 0.5 * np.eye(n, k=2) + 0.5 * np.eye(n, k=-2))
+    emg = (source @ traits["placement"].T @ C) * gain
+    mains = cfg.mains_mv * (1 + session) * np.sin(2 * np.pi * 50.0 * t_emg + rng.uniform(0, 2 * np.pi))[:, None]
+    return (emg + mains + cfg.noise_mv * rng.normal(size=emg.shape)).astype(np.float32)
+
+
+def process_repetition(emg, gyro, enc) -> tuple[np.ndarray, np.ndarray]:
+    """The study's pipeline on one repetition → fused (N, 21) signal and (N, 3) joint-angle target at EMG rate."""
+    n = len(emg)
+    env = S.emg_envelope(emg)
+    gyr = S.resample_to(S.imu_lowpass(gyro), S.IMU_HZ, S.EMG_HZ, n)
+    q = S.resample_to(enc, S.ENCODER_HZ, S.EMG_HZ, n)
+    return np.concatenate([env, gyr, q], axis=1), q
+
+
+def make_dataset(config: MyoConfig | None = None, key=None, keep_raw: bool = False, progress=None) -> MyoDataset:
+    """Simulate and process all users × movements × repetitions (see the module docstring)."""
+    cfg = config or default_config()
+    key = jax.random.PRNGKey(0) if key is None else key
+    users = sample_users(key, cfg.n_users)
+    traits = [_user_traits(u, cfg) for u in users]
+    robot = exo3.Exo3()
+    entries = list(itertools.product(range(cfg.n_users), range(len(MOVEMENTS)), range(cfg.n_reps)))
+    rng = np.random.default_rng(users[0]["seed"] + 1)
+    dur = [traits[u]["pace"] * rng.uniform(0.9, 1.1) for u, _, _ in entries]
+    moving = np.stack([np.isin(np.arange(3), MOVEMENTS[mv][1]) for _, mv, _ in entries])  # (B, 3)
+    lags = np.stack([traits[u]["joint_lag"] for u, _, _ in entries]) * moving
+    goal = np.stack([np.deg2rad(traits[u]["amplitude"]) for u, _, _ in entries]) * moving
+    # the longest repetition: rests, hold, up and down, and a joint lag of at most 0.35 movement times
+    n_steps = int(np.ceil((2 * cfg.rest_s + cfg.hold_s + 2.35 * max(dur) + 0.1) / robot.dt))
+    q0 = np.tile(np.deg2rad(robot.config.init_qpos_deg), (len(entries), 1))
+    params = {
+        "pace": np.array(dur, np.float32), "lag": np.array(lags, np.float32), "goal": goal.astype(np.float32),
+        "q0": q0.astype(np.float32), "rest": np.full(len(entries), cfg.rest_s, np.float32),
+        "hold": np.full(len(entries), cfg.hold_s, np.float32),
+        "assist": np.full(len(entries), cfg.assistance, np.float32),
+    }
+    model, in_axes = exo3.users(
+        robot, [users[u]["height_cm"] for u, _, _ in entries], [users[u]["mass_kg"] for u, _, _ in entries],
+        [MOVEMENTS[mv][2] for _, mv, _ in entries],
+    )
+    lean = np.deg2rad([traits[u]["lean_deg"] for u, _, _ in entries])
+    gravity = np.stack([9.81 * np.sin(lean), np.zeros_like(lean), -9.81 * np.cos(lean)], 1).astype(np.float32)
+    model = model.tree_replace({"opt.gravity": jnp.asarray(gravity)})
+    in_axes = in_axes.tree_replace({"opt.gravity": 0})
+    q, gyro, tau = (np.asarray(x) for x in _simulate(robot, model, in_axes, params, n_steps))
+
+    streams = [[None] * cfg.n_reps for _ in range(cfg.n_users * len(MOVEMENTS))]
+    raw = [[None] * cfg.n_reps for _ in streams] if keep_raw else None
+    for i, (u, mv, r) in enumerate(entries):
+        tr = traits[u]
+        session = int(tr["session_of_movement"][mv])
+        order = np.flatnonzero(tr["session_of_movement"] == session).tolist().index(mv)
+        fatigue = (order * cfg.n_reps + r + 1) / (np.sum(tr["session_of_movement"] == session) * cfg.n_reps)
+        length_s = 2 * cfg.rest_s + cfg.hold_s + 2 * dur[i] + np.max(lags[i]) * dur[i]
+        n500 = min(int(length_s / robot.dt), n_steps)
+        n_emg = int(n500 * robot.dt * S.EMG_HZ)
+        rep_rng = np.random.default_rng(users[u]["seed"] * 7919 + mv * 101 + r)
+        emg = _emg(rep_rng, tau[i, :n500], 1 / robot.dt, n_emg, tr, fatigue, session, cfg)
+        t_imu = np.arange(int(n500 * robot.dt * S.IMU_HZ)) / S.IMU_HZ
+        gyr = np.stack([np.interp(t_imu, np.arange(n500) * robot.dt, gyro[i, :n500, k]) for k in range(9)], 1)
+        enc = q[i, :n500]
+        task = u * len(MOVEMENTS) + mv
+        streams[task][r] = process_repetition(emg, gyr, enc)
+        if keep_raw:
+            raw[task][r] = {"emg": emg, "gyro": gyr.astype(np.float32), "encoders": enc, "fatigue": fatigue,
+                            "session": session}
+        if progress is not None:
+            progress(i + 1, len(entries))
+    names = tuple(f"user{u}/{MOVEMENTS[mv][0]}" for u in range(cfg.n_users) for mv in range(len(MOVEMENTS)))
+    ts = from_streams(streams, cfg.window, cfg.horizon, cfg.target_stride, names)
+    user = np.repeat(np.arange(cfg.n_users), len(MOVEMENTS))
+    movement = np.tile(np.arange(len(MOVEMENTS)), cfg.n_users)
+    loaded = np.array([MOVEMENTS[m][2] > 0 for m in movement])
+    return MyoDataset(ts, user, movement, loaded, users, raw)
+
+
+SCENARIOS = ("new_repetitions", "new_movements", "new_users", "new_users_new_movements")
+
+
+def scenario_split(ds: MyoDataset, scenario: str, seed: int = 0, movement_split: str = "load") -> dict:
+    """Train/test pools of one adaptation scenario: dict of train_tasks, test_tasks, train_shots, test_shots.
+
+    new_repetitions: every task, 4 shots to train and 1 to test (by repetition);
+    new_movements: unloaded → loaded movements (movement_split="load"), or a random 11:3 split ("random");
+    new_users: 6 users train, 2 test; new_users_new_movements: six users unloaded → two users loaded.
+    """
+    rng = np.random.default_rng(seed)
+    n_shots = ds.tasks.n_shots
+    all_tasks = np.arange(ds.tasks.n_tasks)
+    users = rng.permutation(np.unique(ds.user))
+    train_users, test_users = users[:6], users[6:]
+    shots = rng.permutation(n_shots)
+    every = np.arange(n_shots)
+    if scenario == "new_repetitions":
+        return {"train_tasks": all_tasks, "test_tasks": all_tasks, "train_shots": shots[1:], "test_shots": shots[:1]}
+    if scenario == "new_movements":
+        if movement_split == "load":
+            train = ~ds.loaded
+        elif movement_split == "random":
+            train = np.isin(ds.movement, rng.permutation(len(MOVEMENTS))[:11])
+        else:
+            raise ValueError(f"movement_split must be 'load' or 'random', got {movement_split!r}")
+        return {"train_tasks": all_tasks[train], "test_tasks": all_tasks[~train], "train_shots": every,
+                "test_shots": every}
+    if scenario == "new_users":
+        tr = np.isin(ds.user, train_users)
+        return {"train_tasks": all_tasks[tr], "test_tasks": all_tasks[~tr], "train_shots": every, "test_shots": every}
+    if scenario == "new_users_new_movements":
+        tr = np.isin(ds.user, train_users) & ~ds.loaded
+        te = np.isin(ds.user, test_users) & ds.loaded
+        return {"train_tasks": all_tasks[tr], "test_tasks": all_tasks[te], "train_shots": every, "test_shots": every}
+    raise ValueError(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
