@@ -84,6 +84,13 @@ def normalise(ts: TaskSet, sig_stats, tgt_stats) -> TaskSet:
     return ts.replace(signals=(ts.signals - ms) / ss, targets=(ts.targets - mt) / st)
 
 
+def normalise_episode(ep: Episode, sig_stats, tgt_stats) -> Episode:
+    """z-score an episode's windows with (mean, std) pairs (C,) and (D,) from training data."""
+    (ms, ss), (mt, st) = sig_stats, tgt_stats
+    return ep.replace(support_x=(ep.support_x - ms) / ss, query_x=(ep.query_x - ms) / ss,
+                      support_y=(ep.support_y - mt) / st, query_y=(ep.query_y - mt) / st)
+
+
 def stats(ts: TaskSet, task_ids, shot_ids=None):
     """Per-channel (mean, std) of signals and targets over the valid samples of the given tasks/shots."""
     shot_ids = np.arange(ts.n_shots) if shot_ids is None else np.asarray(shot_ids)

@@ -1,0 +1,227 @@
+"""`exolab personalize`: meta-train a decoder on some users, personalise it to unseen ones in a few shots.
+
+Synthetic default (the study's online phase): meta-train on 6 simulated users' unloaded movements, then
+adapt to the 2 unseen users' loaded movements from one repetition each with the inner loop's 2 gradient
+steps. `--data ninapro`: the same protocol on NinaPro DB1 (meta-train on subjects 1–10, personalise to
+11–13; movements split 9:3 likewise). Three learners share one network, one data split and one test episode:
+
+- maml: meta-trained, then adapted with the inner loop;
+- pooled: trained conventionally on the pooled training windows (the study's standalone model), tested as is
+  ("standalone") and after the same inner-loop fine-tuning ("pooled+fine-tune");
+- scratch: a fresh network trained only on the new task's support shots (Adam, `scratch_steps`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from learners import export
+from learners.checkpoint import Checkpointer
+from learners.maml import MAMLConfig, decoder_predict, make_maml
+from learners.meta_train import make_evaluator, train
+from learners.networks.decoders import make_decoder
+from learners.pooled import make_pooled
+from tasks import myo
+from tasks.taskset import stats
+
+DECODER_ALIASES = {"attention": "attention_cnn_lstm", "ibpa": "parallel_cnn_lstm"}
+
+
+@dataclasses.dataclass(frozen=True)
+class PersonalizeConfig:
+    data: str = "synthetic"  # or "ninapro"
+    full: bool = False
+    small_data: bool = False  # the quick simulated dataset (tests, notebook)
+    decoder: str = "attention_cnn_lstm"
+    seeds: int = 1
+    maml: MAMLConfig = MAMLConfig(epochs=300, eval_every=50, windows_per_shot=8, eval_windows_per_shot=32)
+    pooled_lr: float = 1e-3
+    scratch_steps: int = 100
+    scratch_lr: float = 1e-3
+
+
+def default_config(full: bool = False, data: str = "synthetic") -> PersonalizeConfig:
+    """Embedded default (CPU, minutes) or the study's scale (`full`: 4000 epochs, 16 windows per shot)."""
+    if full:
+        return PersonalizeConfig(data=data, full=True, seeds=5, maml=MAMLConfig(windows_per_shot=16))
+    return PersonalizeConfig(data=data)
+
+
+def build_data(cfg: PersonalizeConfig, key, progress=None):
+    """(un-normalised TaskSet, split dict, metadata dict) for the configured data source."""
+    if cfg.data == "synthetic":
+        ds = myo.make_dataset(myo.small_config() if cfg.small_data else myo.default_config(), key,
+                              progress=progress)
+        split = myo.scenario_split(ds, "new_users_new_movements", seed=0)
+        return ds.tasks, split, {"source": "simulated exo3, 8 users × 14 movements × 5 repetitions",
+                                 "scenario": "new_users_new_movements", "targets": "3 joint angles (rad)",
+                                 "targets_in_rad": True, "sample_hz": 1925.125}
+    if cfg.data == "ninapro":
+        from tasks import ninapro
+
+        ts = ninapro.load_tasks()
+        subj = np.array([int(n.split("/")[0][1:]) for n in ts.task_names])
+        mov = np.array([int(n.split("/")[1][1:]) for n in ts.task_names])
+        train_t = np.flatnonzero((subj <= 10) & (mov <= 9))
+        test_t = np.flatnonzero((subj > 10) & (mov > 9))
+        every = np.arange(ts.n_shots)
+        split = {"train_tasks": train_t, "test_tasks": test_t, "train_shots": every, "test_shots": every}
+        return ts, split, {"source": "NinaPro DB1 exercise 1", "scenario": "subjects 1-10 movements 1-9 → "
+                           "subjects 11-13 movements 10-12", "targets": "22 glove sensors (raw units)",
+                           "targets_in_rad": False, "sample_hz": 100.0}
+    raise ValueError(f"--data must be 'synthetic' or 'ninapro', got {cfg.data!r}")
+
+
+def _seeded(x, n):
+    return jax.tree.map(lambda a: jnp.broadcast_to(jnp.asarray(a), (n, *np.shape(a))), x)
+
+
+def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress_factory=None) -> dict[str, Any]:
+    """The whole job; writes checkpoints, export, results.json, summary.md and plots under `out`."""
+    out.mkdir(parents=True, exist_ok=True)
+    key = jax.random.PRNGKey(0) if key is None else key
+    decoder_name = DECODER_ALIASES.get(cfg.decoder, cfg.decoder)
+    t0 = time.perf_counter()
+    ts, split, meta = build_data(cfg, key)
+    log(f"data: {meta['source']}, {ts.n_tasks} tasks × {ts.n_shots} shots, window {ts.window} samples "
+        f"({time.perf_counter() - t0:.0f} s); split {meta['scenario']}: {len(split['train_tasks'])} train / "
+        f"{len(split['test_tasks'])} test tasks")
+    st = stats(ts, split["train_tasks"], split["train_shots"])
+    S = cfg.seeds
+    norm, pools = _seeded(st, S), _seeded(split, S)
+    horizon = ts.horizon // ts.target_stride
+    dec = make_decoder(decoder_name, horizon, ts.targets.shape[-1])
+    example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
+    keys = jax.random.split(jax.random.fold_in(key, 1), S)
+    params0 = jax.vmap(lambda k: dec.init(k, example))(keys)
+    predict = decoder_predict(dec)
+    mc = cfg.maml
+    maml = make_maml(mc, predict)
+    evaluate = make_evaluator(maml, ts, pools, norm, jax.random.fold_in(key, 2), meta["targets_in_rad"])
+    description = {"decoder": dec.describe(), "maml": dataclasses.asdict(mc), "data": cfg.data, "seeds": S}
+
+    histories, states = {}, {}
+    for name, learner in (("maml", maml), ("pooled", make_pooled(mc, predict, lr=cfg.pooled_lr))):
+        ckpt = Checkpointer(out / "checkpoints" / name, every=mc.eval_every)
+        bar = progress_factory(name, mc.epochs) if progress_factory else None
+        t = time.perf_counter()
+        states[name], histories[name] = train(
+            learner, params0, ts, pools, norm, keys, epochs=mc.epochs, eval_every=mc.eval_every,
+            evaluate=evaluate, checkpointer=ckpt, description=description | {"learner": name},
+            progress=(lambda e, n, r, bar=bar: bar.update(e, r)) if bar else None)
+        ckpt.close()
+        if bar:
+            bar.close()
+        log(f"{name}: {mc.epochs} epochs in {time.perf_counter() - t:.0f} s (this process)")
+
+    scratch = make_maml(dataclasses.replace(mc, inner_optimizer="adam", inner_lr=cfg.scratch_lr,
+                                            inner_steps=cfg.scratch_steps), predict)
+    scratch_eval = make_evaluator(scratch, ts, pools, norm, jax.random.fold_in(key, 2), meta["targets_in_rad"])
+    final = {
+        "maml": _pick(histories["maml"][-1], "after"),
+        "pooled (standalone)": _pick(histories["pooled"][-1], "before"),
+        "pooled+fine-tune": _pick(histories["pooled"][-1], "after"),
+        "scratch": _pick(scratch_eval(params0), "after"),
+    }
+    maml_before = _pick(histories["maml"][-1], "before")
+    timing = _timing(maml, dec, jax.tree.map(lambda a: a[0], states["maml"].params), ts, split, st, key)
+    results = {"meta": meta, "config": description, "final": final, "maml_before_adaptation": maml_before,
+               "timing": timing, "histories": histories}
+    _write_json(out / "results.json", results)
+
+    meta_params = jax.tree.map(lambda a: a[0], states["maml"].params)
+    adapted = _adapt_one(maml, meta_params, ts, split, st, key)
+    export.save(out / "decoder", lambda w: dec.apply(adapted, (w - st[0][0]) / st[0][1]) * st[1][1] + st[1][0],
+                example, {"network": dec.describe(), "input_normalisation": {"mean": st[0][0], "std": st[0][1]},
+                          "output": "future joint angles (T, D), de-normalised", "sample_hz": meta["sample_hz"],
+                          "window_samples": ts.window, "stride_samples": 30,
+                          "note": "meta-parameters adapted to the first test task"})
+    from exolab import personalize_plots
+
+    plots = [personalize_plots.curves(histories, out / "curves.png", meta),
+             personalize_plots.prediction(dec, adapted, meta_params, ts, split, st, meta,
+                                          out / "prediction.png")]
+    summary = format_summary(results)
+    (out / "summary.md").write_text(summary + "\n")
+    log(summary)
+    log(f"\nwrote {out / 'results.json'}, {out / 'summary.md'}, {', '.join(map(str, plots))}, "
+        f"checkpoints in {out / 'checkpoints'}, exported decoder in {out / 'decoder'}")
+    return results
+
+
+def _pick(record: dict, which: str) -> dict:
+    r = {"mse": record[f"test/{which}"]}
+    if f"test/{which}_rmse_deg" in record:
+        r["rmse_deg"] = record[f"test/{which}_rmse_deg"]
+    return r
+
+
+def _one_shot(ts, split, st, key, maml):
+    from tasks.taskset import normalise_episode, sample_episode
+
+    ep = sample_episode(jax.random.fold_in(key, 3), ts, split["test_tasks"][:1], 1, maml.config.k_shot,
+                        maml.config.eval_windows_per_shot, split["test_shots"])
+    return normalise_episode(ep, *st)
+
+
+def _adapt_one(maml, params, ts, split, st, key):
+    ep = _one_shot(ts, split, st, key, maml)
+    return maml.adapt(params, ep.support_x[0], ep.support_y[0])[0]
+
+
+def _timing(maml, dec, params, ts, split, st, key) -> dict:
+    """Adaptation time (inner loop on one shot's support windows) and single-window inference latency, ms."""
+    ep = _one_shot(ts, split, st, key, maml)
+    adapt = jax.jit(lambda p, x, y: maml.adapt(p, x, y)[0])
+    infer = jax.jit(lambda p, w: dec.apply(p, w))
+    x, y, w = ep.support_x[0], ep.support_y[0], ep.query_x[0, 0]
+    out = {}
+    for name, f, args in (("adaptation_ms", adapt, (params, x, y)), ("inference_ms", infer, (params, w))):
+        jax.block_until_ready(f(*args))
+        n, t = 0, time.perf_counter()
+        while n < 3 or time.perf_counter() - t < 1.0:
+            jax.block_until_ready(f(*args))
+            n += 1
+        out[name] = (time.perf_counter() - t) / n * 1e3
+    out["support_windows"] = int(x.shape[0])
+    out["device"] = jax.devices()[0].device_kind
+    return out
+
+
+def _write_json(path: pathlib.Path, obj) -> None:
+    from learners.export import _atomic_write, _jsonable
+
+    _atomic_write(path, (json.dumps(_jsonable(obj), indent=2) + "\n").encode())
+
+
+def _ms(v) -> str:
+    a = np.asarray(v, float)
+    return f"{a.mean():.3f} ± {a.std():.3f}" if a.size > 1 else f"{a.mean():.3f}"
+
+
+def format_summary(results: dict) -> str:
+    """Markdown table of the final test losses, adaptation time and inference latency."""
+    m = results["meta"]
+    deg = m["targets_in_rad"]
+    rows = ["| learner | query MSE (z-scored targets²) |" + (" joint-angle RMSE (deg) |" if deg else ""),
+            "|---|---|" + ("---|" if deg else "")]
+    entries = [("maml, before adaptation", results["maml_before_adaptation"])] + list(results["final"].items())
+    for name, r in entries:
+        rows.append(f"| {name} | {_ms(r['mse'])} |" + (f" {_ms(r['rmse_deg'])} |" if "rmse_deg" in r else ""))
+    t = results["timing"]
+    best = min(results["final"], key=lambda k: np.mean(results["final"][k]["mse"]))
+    return "\n".join([
+        f"## Personalisation — {m['source']}; {m['scenario']}", "",
+        *rows, "",
+        f"Lowest test loss: **{best}**. Loss > 2 counts as a failed adaptation (the study's line).",
+        f"Adaptation ({results['config']['maml']['inner_steps']} inner steps on {t['support_windows']} windows of one "
+        f"shot): {t['adaptation_ms']:.1f} ms; single-window inference: {t['inference_ms']:.2f} ms ({t['device']}).",
+    ])

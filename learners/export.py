@@ -1,0 +1,106 @@
+"""Serialise a jitted decoder or policy with `jax.export`: StableHLO bytes plus a JSON manifest.
+
+`save(path, fn, example, manifest)` writes `path` (a directory) holding
+`function.stablehlo` (the serialised, batch-polymorphic export of
+fn(x (B, ...)) -> y) and `manifest.json` (shapes, dtypes, normalisation, rates,
+network description, versions). `load(path)` returns a callable on numpy
+arrays that needs jax but neither flax nor optax. Files are written to a
+temporary name and renamed, so a killed save leaves no half-written artefact.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import tempfile
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import numpy as np
+
+MANIFEST_VERSION = 1
+
+
+def _atomic_write(path: pathlib.Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray | jax.Array):
+        return np.asarray(x).tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def save(path, fn: Callable, example: np.ndarray, manifest: dict | None = None) -> pathlib.Path:
+    """Export fn(x (B, *example.shape)) -> y for any batch size B, with `manifest` merged into the JSON."""
+    path = pathlib.Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    example = np.asarray(example)
+    (b,) = jax.export.symbolic_shape("batch")
+    spec = jax.ShapeDtypeStruct((b, *example.shape), example.dtype)
+    exp = jax.export.export(jax.jit(jax.vmap(fn)))(spec)
+    out = jax.eval_shape(jax.vmap(fn), jax.ShapeDtypeStruct((1, *example.shape), example.dtype))
+    meta = {
+        "manifest_version": MANIFEST_VERSION,
+        "input": {"shape": ["batch", *example.shape], "dtype": str(example.dtype)},
+        "output": {"shape": ["batch", *out.shape[1:]], "dtype": str(out.dtype)},
+        "versions": {"jax": jax.__version__, "exolab": _exolab_version()},
+        **_jsonable(manifest or {}),
+    }
+    _atomic_write(path / "function.stablehlo", bytes(exp.serialize()))
+    _atomic_write(path / "manifest.json", (json.dumps(meta, indent=2) + "\n").encode())
+    return path
+
+
+def _exolab_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("exolab")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+class Exported:
+    """A loaded export: call it on a numpy array (B, *input shape) or one unbatched input."""
+
+    def __init__(self, path):
+        path = pathlib.Path(path)
+        for name in ("function.stablehlo", "manifest.json"):
+            if not (path / name).is_file():
+                raise FileNotFoundError(f"{path / name} is missing: {path} is not an exported function "
+                                        f"(write one with learners.export.save)")
+        self.manifest = json.loads((path / "manifest.json").read_text())
+        if self.manifest.get("manifest_version") != MANIFEST_VERSION:
+            raise ValueError(f"{path} has manifest version {self.manifest.get('manifest_version')}; this "
+                             f"exolab reads version {MANIFEST_VERSION}: re-export it with this version")
+        self._exp = jax.export.deserialize(bytearray((path / "function.stablehlo").read_bytes()))
+        self.input_shape = tuple(self.manifest["input"]["shape"][1:])
+        self.dtype = np.dtype(self.manifest["input"]["dtype"])
+
+    def __call__(self, x) -> np.ndarray:
+        x = np.asarray(x)
+        if x.dtype != self.dtype:
+            raise TypeError(f"input dtype {x.dtype} != exported {self.dtype}; cast with x.astype('{self.dtype}')")
+        single = x.shape == self.input_shape
+        if not single and x.shape[1:] != self.input_shape:
+            raise ValueError(f"input shape {x.shape} matches neither {self.input_shape} nor "
+                             f"(batch, {', '.join(map(str, self.input_shape))})")
+        y = np.asarray(self._exp.call(x[None] if single else x))
+        return y[0] if single else y
+
+
+def load(path) -> Exported:
+    """The exported function at `path` as a numpy callable (see `Exported`)."""
+    return Exported(path)

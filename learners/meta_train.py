@@ -1,0 +1,85 @@
+"""The host loop around a jitted, seed-vmapped learner step: evaluation, checkpoints, resume, progress.
+
+`train(learner, params0, ts, pools, norm, keys, ...)` runs `learner.outer_step`
+(MAML or the pooled baseline) for `epochs` epochs as one jitted call each,
+vmapped over a leading seed axis S of params0, pools, norm and keys. Epoch
+e of seed s uses `fold_in(keys[s], e)`, so a run resumed from a checkpoint
+gives the same result as an uninterrupted one.
+
+pools: dict of train_tasks (S, n_train), train_shots (S, n_shots), test_tasks (S, n_test),
+test_shots (S, m); norm: ((sig mean, sig std), (tgt mean, tgt std)), each array with leading S.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import numpy as np
+
+from learners.checkpoint import Checkpointer
+from learners.maml import MAML, rmse_deg
+
+
+def make_evaluator(maml: MAML, ts, pools, norm, key, targets_in_rad: bool = True) -> Callable:
+    """params (S, ...) -> dict of per-seed lists after fine-tuning on every test task's support shots.
+
+    test/before, test/after: query MSE in z-scored units before / after adaptation; with targets in
+    radians also test/before_rmse_deg, test/after_rmse_deg. The same test episode (key) at every call.
+    """
+
+    def one(params, test_tasks, test_shots, norm, ts):
+        r = maml.evaluate(params, ts, test_tasks, key, test_shots, norm=norm)
+        out = {"test/before": r["before"].mean(), "test/after": r["after"].mean()}
+        if targets_in_rad:
+            std = norm[1][1]
+            out["test/before_rmse_deg"] = rmse_deg(r["before_per_dim"].mean(0), std)
+            out["test/after_rmse_deg"] = rmse_deg(r["after_per_dim"].mean(0), std)
+        return out
+
+    f = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None)))
+    return lambda params: {k: np.asarray(v).tolist() for k, v in
+                           f(params, pools["test_tasks"], pools["test_shots"], norm, ts).items()}
+
+
+def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: int,
+          evaluate: Callable | None = None, checkpointer: Checkpointer | None = None,
+          description: dict | None = None, progress: Callable | None = None):
+    """Run `epochs` outer epochs; returns (state with leading S, history: list of records).
+
+    A record is written every `eval_every` epochs and at the end: epoch, the mean training metrics since
+    the previous record (per seed), and `evaluate(params)`. With a checkpointer, a run whose directory
+    holds a checkpoint of the same `description` resumes from it; a different description is an error.
+    progress(epoch, epochs, record_or_None) is called after every epoch.
+    """
+    description = description or {}
+    if checkpointer is not None and checkpointer.every % eval_every:
+        raise ValueError(f"checkpoint interval {checkpointer.every} must be a multiple of eval_every {eval_every}")
+    state = jax.vmap(learner.init)(params0)
+    step = jax.jit(jax.vmap(learner.outer_step, in_axes=(0, None, 0, 0, 0, 0)))
+    history: list[dict] = []
+    start = 0
+    if checkpointer is not None and checkpointer.latest() is not None:
+        start, state, history, saved = checkpointer.restore(state)
+        if saved != description:
+            raise ValueError(f"{checkpointer.directory} holds a checkpoint of a different run ({saved}); "
+                             f"resume with the same settings, or use another output directory")
+    acc, n_acc = None, 0
+    for epoch in range(start, epochs):
+        epoch_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, epoch)
+        state, metrics = step(state, ts, pools["train_tasks"], pools["train_shots"], epoch_keys, norm)
+        acc = metrics if acc is None else jax.tree.map(lambda a, b: a + b, acc, metrics)
+        n_acc += 1
+        done, record = epoch + 1, None
+        if done % eval_every == 0 or done == epochs:
+            record = {"epoch": done} | {f"train/{k.split('/', 1)[1]}" if k.startswith("outer/") else k:
+                                        (np.asarray(v) / n_acc).tolist() for k, v in acc.items()}
+            if evaluate is not None:
+                record |= evaluate(state.params)
+            history.append(record)
+            acc, n_acc = None, 0
+        if checkpointer is not None and record is not None and (checkpointer.due(done) or done == epochs):
+            checkpointer.save(done, state, history, description)
+        if progress is not None:
+            progress(done, epochs, record)
+    return state, history
