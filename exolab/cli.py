@@ -117,6 +117,51 @@ def cmd_personalize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _csv(kind):
+    def parse(text: str):
+        try:
+            return [kind(v) for v in text.split(",") if v]
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(f"expected comma-separated {kind.__name__}s, got {text!r}") from e
+
+    return parse
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from tqdm import tqdm
+
+    from exolab import personalize, sweep
+    from learners.maml import MAMLConfig
+    from learners.networks.decoders import DECODERS
+    from tasks.myo import SCENARIOS
+
+    decoders = [personalize.DECODER_ALIASES.get(m, m) for m in args.models]
+    bad = [m for m, d in zip(args.models, decoders, strict=True) if d not in DECODERS]
+    if bad:
+        print(f"error: unknown model(s) {bad}; choose from attention, bilstm, cnn_bilstm, ibpa", file=sys.stderr)
+        return 2
+    if args.scenario not in SCENARIOS:
+        print(f"error: unknown --scenario {args.scenario!r}; choose from {', '.join(SCENARIOS)}", file=sys.stderr)
+        return 2
+    if args.seeds < 1 or min(args.ways + args.shots) < 1:
+        print("error: --seeds, --ways and --shots must be positive", file=sys.stderr)
+        return 2
+    try:
+        mc = MAMLConfig(epochs=args.epochs, eval_every=args.eval_every or max(1, min(100, args.epochs // 4)),
+                        windows_per_shot=args.windows)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    data_cfg = dataclasses.replace(personalize.default_config(), small_data=args.small)
+    sweep.sweep(pathlib.Path(args.out), decoders, args.ways, args.shots, args.seeds, mc, data_cfg,
+                scenario=args.scenario,
+                bar_factory=lambda n: tqdm(total=n, desc="sweep", unit="config", file=sys.stderr))
+    print((pathlib.Path(args.out) / "table.md").read_text())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="exolab",
@@ -137,10 +182,29 @@ def build_parser() -> argparse.ArgumentParser:
                     help="simulated exo3 users (default) or the real NinaPro DB1 files in ../shared/data")
     pz.add_argument("--full", action="store_true", help="the study's scale: 4000 epochs, 5 seeds")
     pz.add_argument("--decoder", default="attention", help="attention (default), bilstm, cnn_bilstm or ibpa")
-    pz.add_argument("--epochs", type=int, help="outer epochs (default 300; 4000 with --full)")
-    pz.add_argument("--eval-every", type=int, help="epochs between test evaluations (default 50; 100 --full)")
+    pz.add_argument("--epochs", type=int, help="outer epochs (default 150; 4000 with --full)")
+    pz.add_argument("--eval-every", type=int, help="epochs between test evaluations (default 25; 100 --full)")
     pz.add_argument("--seeds", type=int, help="random restarts run as one vmapped program (default 1; 5 --full)")
     pz.set_defaults(fn=cmd_personalize)
+    sw = sub.add_parser(
+        "sweep",
+        help="the study's Table I grid: decoders × N-way × K-shot × seeds, resumable",
+        description="Meta-train every (decoder, N-way, K-shot) configuration by MAML with --seeds random restarts "
+        "(one vmapped program per configuration) and write results.csv, table.md, heatmap.png and "
+        "curves/*.png to --out. A rerun skips configurations already done; one that cannot run is N/A.",
+    )
+    sw.add_argument("--models", type=_csv(str), default=["attention", "bilstm", "cnn_bilstm", "ibpa"],
+                    help="comma-separated decoders (default: attention,bilstm,cnn_bilstm,ibpa)")
+    sw.add_argument("--ways", type=_csv(int), default=[5, 8, 10], help="N-way values (default: 5,8,10)")
+    sw.add_argument("--shots", type=_csv(int), default=[1, 2, 3, 4], help="K-shot values (default: 1,2,3,4)")
+    sw.add_argument("--seeds", type=int, default=5, help="random restarts per configuration (default: 5)")
+    sw.add_argument("--epochs", type=int, default=4000, help="outer epochs per configuration (default: 4000)")
+    sw.add_argument("--eval-every", type=int, help="epochs between evaluations (default: epochs/4, at most 100)")
+    sw.add_argument("--windows", type=int, default=16, help="windows drawn per repetition (default: 16)")
+    sw.add_argument("--scenario", default="new_users", help="adaptation scenario (default: new_users)")
+    sw.add_argument("--small", action="store_true", help="the quick simulated dataset (tests, smoke runs)")
+    sw.add_argument("--out", default="runs/sweep", help="output folder (default: %(default)s)")
+    sw.set_defaults(fn=cmd_sweep)
     s = sub.add_parser(
         "simulate",
         help="simulate every robot with a scripted controller, print a summary table, write plots",

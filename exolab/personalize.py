@@ -42,7 +42,7 @@ class PersonalizeConfig:
     small_data: bool = False  # the quick simulated dataset (tests, notebook)
     decoder: str = "attention_cnn_lstm"
     seeds: int = 1
-    maml: MAMLConfig = MAMLConfig(epochs=300, eval_every=50, windows_per_shot=8, eval_windows_per_shot=32)
+    maml: MAMLConfig = MAMLConfig(epochs=150, eval_every=25, windows_per_shot=8, eval_windows_per_shot=32)
     pooled_lr: float = 1e-3
     scratch_steps: int = 100
     scratch_lr: float = 1e-3
@@ -55,14 +55,14 @@ def default_config(full: bool = False, data: str = "synthetic") -> PersonalizeCo
     return PersonalizeConfig(data=data)
 
 
-def build_data(cfg: PersonalizeConfig, key, progress=None):
+def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_users_new_movements"):
     """(un-normalised TaskSet, split dict, metadata dict) for the configured data source."""
     if cfg.data == "synthetic":
         ds = myo.make_dataset(myo.small_config() if cfg.small_data else myo.default_config(), key,
                               progress=progress)
-        split = myo.scenario_split(ds, "new_users_new_movements", seed=0)
+        split = myo.scenario_split(ds, scenario, seed=0)
         return ds.tasks, split, {"source": "simulated exo3, 8 users × 14 movements × 5 repetitions",
-                                 "scenario": "new_users_new_movements", "targets": "3 joint angles (rad)",
+                                 "scenario": scenario, "targets": "3 joint angles (rad)",
                                  "targets_in_rad": True, "sample_hz": 1925.125}
     if cfg.data == "ninapro":
         from tasks import ninapro
@@ -80,7 +80,7 @@ def build_data(cfg: PersonalizeConfig, key, progress=None):
     raise ValueError(f"--data must be 'synthetic' or 'ninapro', got {cfg.data!r}")
 
 
-def _seeded(x, n):
+def seeded(x, n):
     return jax.tree.map(lambda a: jnp.broadcast_to(jnp.asarray(a), (n, *np.shape(a))), x)
 
 
@@ -96,7 +96,7 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
         f"{len(split['test_tasks'])} test tasks")
     st = stats(ts, split["train_tasks"], split["train_shots"])
     S = cfg.seeds
-    norm, pools = _seeded(st, S), _seeded(split, S)
+    norm, pools = seeded(st, S), seeded(split, S)
     horizon = ts.horizon // ts.target_stride
     dec = make_decoder(decoder_name, horizon, ts.targets.shape[-1])
     example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)

@@ -155,7 +155,10 @@ class MAML:
             return (self.loss(pred0, qy), self.loss(pred1, qy), jnp.mean((pred0 - qy) ** 2, axis=(0, 1)),
                     jnp.mean((pred1 - qy) ** 2, axis=(0, 1)))
 
-        before, after, dim0, dim1 = jax.vmap(per_task)(ep.support_x, ep.support_y, ep.query_x, ep.query_y)
+        # lax.map in groups of 4 tasks: evaluation adapts on up to K·windows per task and vmapping every
+        # test task at once can exhaust memory for the recurrent decoders
+        before, after, dim0, dim1 = jax.lax.map(lambda a: per_task(*a), (ep.support_x, ep.support_y, ep.query_x,
+                                                                         ep.query_y), batch_size=4)
         return {"before": before, "after": after, "before_per_dim": dim0, "after_per_dim": dim1,
                 "task_ids": ep.task_ids}
 

@@ -1,0 +1,152 @@
+"""`exolab sweep`: the study's Table I grid (decoders × N-way × K-shot, seeds) as a resumable batch job.
+
+Each configuration meta-trains one decoder by MAML with all seeds as one vmapped program and stores
+`configs/<name>.json` (written atomically) with the final test loss per seed and the learning curve;
+a rerun skips configurations already stored. A configuration that fails (out of memory, invalid
+N/K for the split) is stored as N/A with the reason. At the end: results.csv, table.md (mean ± SD over
+seeds of the final evaluation query MSE after adaptation), heatmap.png and curves/<name>.png.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import pathlib
+import time
+
+import jax
+import numpy as np
+
+from exolab import personalize
+from learners.export import _atomic_write
+from learners.maml import MAMLConfig, decoder_predict, make_maml
+from learners.meta_train import make_evaluator, train
+from learners.networks.decoders import make_decoder
+from tasks.taskset import stats
+
+SHORT = {"attention_cnn_lstm": "attention", "parallel_cnn_lstm": "ibpa"}
+
+
+def config_name(decoder: str, ways: int, shots: int) -> str:
+    return f"{SHORT.get(decoder, decoder)}_{ways}way_{shots}shot"
+
+
+def run_config(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, seeds: int, key) -> dict:
+    """Meta-train one configuration; returns its record (status ok, per-seed final losses, curve)."""
+    S = seeds
+    norm, pools = personalize.seeded(st, S), personalize.seeded(split, S)
+    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
+    keys = jax.random.split(jax.random.fold_in(key, 1), S)
+    example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
+    params0 = jax.vmap(lambda k: dec.init(k, example))(keys)
+    maml = make_maml(maml_cfg, decoder_predict(dec))
+    ev = make_evaluator(maml, ts, pools, norm, jax.random.fold_in(key, 2), meta["targets_in_rad"])
+    t = time.perf_counter()
+    _, hist = train(maml, params0, ts, pools, norm, keys, epochs=maml_cfg.epochs, eval_every=maml_cfg.eval_every,
+                    evaluate=ev)
+    last = hist[-1]
+    return {"status": "ok", "final_mse": last["test/after"], "final_rmse_deg": last.get("test/after_rmse_deg"),
+            "before_mse": last["test/before"], "wall_s": time.perf_counter() - t, "history": hist}
+
+
+def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLConfig, data_cfg, key=None,
+          scenario: str = "new_users", bar_factory=None, log=print) -> list[dict]:
+    """Run every (decoder, N, K) not already in out/configs; write the CSV, Markdown table and plots."""
+    key = jax.random.PRNGKey(0) if key is None else key
+    (out / "configs").mkdir(parents=True, exist_ok=True)
+    grid = list(itertools.product(decoders, ways, shots))
+    todo = [g for g in grid if not (out / "configs" / f"{config_name(*g)}.json").exists()]
+    log(f"{len(grid)} configurations, {len(grid) - len(todo)} already done in {out / 'configs'}")
+    if todo:
+        ts, split, meta = personalize.build_data(data_cfg, key, scenario=scenario)
+        st = stats(ts, split["train_tasks"], split["train_shots"])
+        bar = bar_factory(len(todo)) if bar_factory else None
+        for dec, n, k in todo:
+            name = config_name(dec, n, k)
+            if bar:
+                bar.set_postfix_str(name)
+            cfg = dataclasses.replace(maml_cfg, n_way=n, k_shot=k)
+            try:
+                rec = run_config(ts, split, st, meta, dec, cfg, seeds, key)
+            except (ValueError, MemoryError, jax.errors.JaxRuntimeError) as e:
+                rec = {"status": "N/A", "reason": f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"}
+            rec |= {"decoder": dec, "ways": n, "shots": k, "seeds": seeds, "epochs": cfg.epochs}
+            _atomic_write(out / "configs" / f"{name}.json", (json.dumps(rec) + "\n").encode())
+            if bar:
+                bar.update(1)
+        if bar:
+            bar.close()
+    records = [json.loads((out / "configs" / f"{config_name(*g)}.json").read_text()) for g in grid]
+    write_outputs(out, records, decoders, ways, shots)
+    return records
+
+
+def _cell(r: dict) -> str:
+    if r["status"] != "ok":
+        return "N/A"
+    a = np.asarray(r["final_mse"])
+    return f"{a.mean():.3f} ± {a.std():.3f}"
+
+
+def write_outputs(out: pathlib.Path, records: list[dict], decoders, ways, shots) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lines = ["decoder,ways,shots,seeds,epochs,status,final_mse_mean,final_mse_sd,final_rmse_deg_mean,wall_s,reason"]
+    for r in records:
+        ok = r["status"] == "ok"
+        m = np.asarray(r["final_mse"]) if ok else np.array([np.nan])
+        deg = np.mean(r["final_rmse_deg"]) if ok and r.get("final_rmse_deg") is not None else np.nan
+        reason = r.get("reason", "").replace(",", ";").replace("\n", " ")
+        lines.append(f"{r['decoder']},{r['ways']},{r['shots']},{r['seeds']},{r['epochs']},{r['status']},"
+                     f"{m.mean():.5f},{m.std():.5f},{deg:.3f},{r.get('wall_s', float('nan')):.1f},{reason}")
+    _atomic_write(out / "results.csv", ("\n".join(lines) + "\n").encode())
+    by = {(r["decoder"], r["ways"], r["shots"]): r for r in records}
+    head = "| decoder | N-way | " + " | ".join(f"{k}-shot" for k in shots) + " |"
+    md = ["Final evaluation query MSE after adaptation (z-scored targets², mean ± SD over seeds)", "", head,
+          "|---|---|" + "---|" * len(shots)]
+    for d in decoders:
+        for n in ways:
+            md.append(f"| {SHORT.get(d, d)} | {n} | " + " | ".join(_cell(by[(d, n, k)]) for k in shots) + " |")
+    _atomic_write(out / "table.md", ("\n".join(md) + "\n").encode())
+
+    fig, axes = plt.subplots(1, len(decoders), figsize=(3.2 * len(decoders) + 1, 3.2), squeeze=False)
+    grid = np.array([[[np.mean(by[(d, n, k)]["final_mse"]) if by[(d, n, k)]["status"] == "ok" else np.nan
+                       for k in shots] for n in ways] for d in decoders])
+    vmin, vmax = np.nanmin(grid) if np.isfinite(grid).any() else 0, np.nanmax(grid) if np.isfinite(grid).any() else 1
+    for ax, d, g in zip(axes[0], decoders, grid, strict=True):
+        ax.set_facecolor("0.85")  # N/A cells
+        im = ax.imshow(g, cmap="viridis_r", vmin=vmin, vmax=vmax)
+        for (i, j), v in np.ndenumerate(g):
+            ax.text(j, i, "N/A" if np.isnan(v) else f"{v:.3f}", ha="center", va="center", fontsize=8,
+                    color="k" if np.isnan(v) else "w")
+        ax.set_xticks(range(len(shots)), [f"{k}-shot" for k in shots])
+        ax.set_yticks(range(len(ways)), [f"{n}-way" for n in ways])
+        ax.set_title(SHORT.get(d, d))
+    fig.colorbar(im, ax=axes[0].tolist(), label="query MSE after adaptation")
+    fig.savefig(out / "heatmap.png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+    (out / "curves").mkdir(exist_ok=True)
+    for r in records:
+        if r["status"] != "ok":
+            continue
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+        ep = [h["epoch"] for h in r["history"]]
+        for key, label in (("train/query_loss", "train query"), ("test/before", "test before adaptation"),
+                           ("test/after", "test after adaptation")):
+            v = np.asarray([h[key] for h in r["history"]])
+            ax.plot(ep, v.mean(1), label=label)
+            ax.fill_between(ep, v.min(1), v.max(1), alpha=0.2)
+        ax.set_xlabel("outer epoch")
+        ax.set_ylabel("query MSE (z-scored²)")
+        ax.set_yscale("log")
+        ax.set_title(config_name(r["decoder"], r["ways"], r["shots"]))
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / "curves" / f"{config_name(r['decoder'], r['ways'], r['shots'])}.png", dpi=100)
+        plt.close(fig)

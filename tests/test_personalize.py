@@ -1,0 +1,65 @@
+"""`exolab personalize` end to end on a tiny configuration: outputs, units, export, and resume."""
+
+import json
+
+import numpy as np
+import pytest
+
+from exolab import cli, personalize
+from learners import export
+from learners.maml import MAMLConfig
+
+TINY = personalize.PersonalizeConfig(
+    small_data=True, seeds=2, scratch_steps=3,
+    maml=MAMLConfig(epochs=4, eval_every=2, n_way=4, windows_per_shot=2, eval_windows_per_shot=4))
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("personalize")
+    personalize.run(TINY, out, log=lambda *a: None)
+    return out
+
+
+def test_writes_results_plots_checkpoints_and_export(run_dir):
+    r = json.loads((run_dir / "results.json").read_text())
+    assert set(r["final"]) == {"maml", "pooled (standalone)", "pooled+fine-tune", "scratch"}
+    for v in r["final"].values():
+        assert len(v["mse"]) == 2 and np.all(np.isfinite(v["mse"])) and np.all(np.asarray(v["rmse_deg"]) > 0)
+    assert [h["epoch"] for h in r["histories"]["maml"]] == [2, 4]
+    assert r["timing"]["adaptation_ms"] > 0 and r["timing"]["inference_ms"] > 0
+    summary = (run_dir / "summary.md").read_text()
+    assert "query MSE (z-scored targets²)" in summary and "RMSE (deg)" in summary
+    for f in ("curves.png", "prediction.png"):
+        assert (run_dir / f).stat().st_size > 10_000
+    assert sorted(p.name for p in (run_dir / "checkpoints" / "maml").iterdir() if p.name.isdigit()) == ["2", "4"]
+
+
+def test_exported_decoder_runs_on_numpy_and_rejects_bad_input(run_dir):
+    f = export.load(run_dir / "decoder")
+    m = f.manifest
+    assert m["input"]["shape"] == ["batch", 481, 21] and m["window_samples"] == 481
+    x = np.random.default_rng(0).normal(size=(3, 481, 21)).astype(np.float32)
+    y = f(x)
+    assert y.shape == (3, 5, 3) and np.all(np.isfinite(y))
+    np.testing.assert_allclose(f(x[0]), y[0], rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="shape"):
+        f(x[:, :100])
+    with pytest.raises(TypeError, match="dtype"):
+        f(x.astype(np.float64))
+    with pytest.raises(FileNotFoundError, match="not an exported function"):
+        export.load(run_dir)
+
+
+def test_rerun_resumes_from_checkpoints_without_retraining(run_dir):
+    before = json.loads((run_dir / "results.json").read_text())
+    personalize.run(TINY, run_dir, log=lambda *a: None)
+    after = json.loads((run_dir / "results.json").read_text())
+    assert after["histories"] == before["histories"]
+
+
+def test_cli_rejects_unknown_decoder_and_bad_seeds(capsys):
+    assert cli.main(["personalize", "--decoder", "transformer"]) == 2
+    assert "unknown --decoder" in capsys.readouterr().err
+    assert cli.main(["personalize", "--seeds", "0", "--out", "/tmp/exolab-unused"]) == 2
+    assert "--seeds" in capsys.readouterr().err

@@ -1,0 +1,49 @@
+"""`exolab sweep` on a tiny task set: outputs, N/A for a configuration that cannot run, rerun skips."""
+
+import json
+
+import numpy as np
+
+from exolab import cli, personalize, sweep
+from learners.maml import MAMLConfig
+from tasks.taskset import from_streams
+
+
+def tiny_data(cfg, key, progress=None, scenario="new_users"):
+    rng = np.random.default_rng(0)
+    streams = [[(rng.normal(size=(80, 3)).astype(np.float32), rng.normal(size=(80, 3)).astype(np.float32))
+                for _ in range(3)] for _ in range(8)]
+    ts = from_streams(streams, window=16, horizon=4, target_stride=2)
+    split = {"train_tasks": np.arange(6), "test_tasks": np.arange(6, 8), "train_shots": np.arange(3),
+             "test_shots": np.arange(3)}
+    return ts, split, {"source": "tiny", "scenario": scenario, "targets_in_rad": True, "sample_hz": 100.0}
+
+
+def test_sweep_writes_table_marks_impossible_configs_and_skips_done(tmp_path, monkeypatch):
+    monkeypatch.setattr(personalize, "build_data", tiny_data)
+    mc = MAMLConfig(epochs=2, eval_every=1, windows_per_shot=2, eval_windows_per_shot=2)
+    kw = dict(decoders=["bilstm"], ways=[2], shots=[1, 3], seeds=2, maml_cfg=mc,
+              data_cfg=personalize.default_config(), log=lambda *a: None)
+    recs = sweep.sweep(tmp_path, **kw)
+    ok, na = recs
+    assert ok["status"] == "ok" and len(ok["final_mse"]) == 2 and np.all(np.isfinite(ok["final_mse"]))
+    assert na["status"] == "N/A" and "no query shot" in na["reason"]  # 3 shots per task, K=3 leaves none
+    table = (tmp_path / "table.md").read_text()
+    assert "| bilstm | 2 |" in table and "N/A" in table
+    csv = (tmp_path / "results.csv").read_text().splitlines()
+    assert len(csv) == 3 and csv[1].startswith("bilstm,2,1,2,2,ok")
+    assert (tmp_path / "heatmap.png").stat().st_size > 5000 and (tmp_path / "curves" / "bilstm_2way_1shot.png").exists()
+    stamp = (tmp_path / "configs" / "bilstm_2way_1shot.json").stat().st_mtime_ns
+    logs = []
+    sweep.sweep(tmp_path, **(kw | {"log": logs.append}))
+    assert "2 already done" in logs[0]
+    assert (tmp_path / "configs" / "bilstm_2way_1shot.json").stat().st_mtime_ns == stamp
+    assert json.loads((tmp_path / "configs" / "bilstm_2way_3shot.json").read_text())["status"] == "N/A"
+
+
+def test_sweep_cli_rejects_bad_arguments(capsys):
+    assert cli.main(["sweep", "--models", "attention,resnet"]) == 2
+    assert "unknown model" in capsys.readouterr().err
+    assert cli.main(["sweep", "--scenario", "mars"]) == 2
+    assert "unknown --scenario" in capsys.readouterr().err
+    assert cli.main(["sweep", "--shots", "0"]) == 2
