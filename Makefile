@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/exolab simulate --out runs/simulate
+	$(BIN)/exolab personalize --out runs/personalize
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -1,0 +1,124 @@
+"""Wall time of one MAML outer epoch over the 112-task dataset, vmapped vs a per-task Python loop.
+
+Both variants use the same network, episode and second-order meta-gradient. The loop variant runs the
+way most PyTorch MAML code does: for each task of the meta-batch, a jitted adapt-and-query-gradient call,
+gradients summed on the host side, then one outer update. Also prints each Table I configuration's
+epoch time (4 decoders × {5,8,10}-way × {1..4}-shot) and the sweep's projected wall time at 4000 epochs
+× `--seeds` (projection = measured compile + 4000 × measured epoch time, per configuration).
+
+    python benchmarks/maml_speed.py                       # this CPU, the small dataset
+    python benchmarks/maml_speed.py --full --table1       # on a GPU: the study's dataset and the sweep
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from learners.maml import MAMLConfig, decoder_predict, make_maml
+from learners.networks.decoders import DECODERS, make_decoder
+from tasks import myo
+from tasks.taskset import normalise, sample_episode, stats
+
+
+def _time(f, *args, repeats: int):
+    t = time.perf_counter()
+    jax.block_until_ready(f(*args))
+    compile_s = time.perf_counter() - t
+    t = time.perf_counter()
+    for _ in range(repeats):
+        out = f(*args)
+    jax.block_until_ready(out)
+    return compile_s, (time.perf_counter() - t) / repeats
+
+
+def vmapped_epoch_s(ts, decoder, cfg: MAMLConfig, seeds: int, repeats: int):
+    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
+    maml = make_maml(cfg, decoder_predict(dec))
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    p0 = jax.vmap(lambda k: dec.init(k, ts.signals[0, 0, : ts.window]))(keys)
+    state = jax.vmap(maml.init)(p0)
+    tasks, shots = jnp.arange(ts.n_tasks), jnp.arange(ts.n_shots)
+    step = jax.jit(jax.vmap(maml.outer_step, in_axes=(0, None, None, None, 0)))
+    return _time(lambda s: step(s, ts, tasks, shots, keys)[0], state, repeats=repeats)
+
+
+def loop_epoch_s(ts, decoder, cfg: MAMLConfig, repeats: int):
+    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
+    maml = make_maml(cfg, decoder_predict(dec))
+    params = dec.init(jax.random.PRNGKey(0), ts.signals[0, 0, : ts.window])
+    opt = optax.adam(cfg.outer_lr)
+    opt_state = opt.init(params)
+    sample = jax.jit(lambda k, ts: sample_episode(k, ts, jnp.arange(ts.n_tasks), cfg.n_way, cfg.k_shot,
+                                                  cfg.windows_per_shot))
+
+    @jax.jit
+    def task_grad(p, sx, sy, qx, qy):
+        return jax.grad(lambda p: maml.task_loss(maml.adapt(p, sx, sy)[0], qx, qy))(p)
+
+    update = jax.jit(lambda g, s, p: opt.update(g, s, p))
+
+    def epoch(params, opt_state):
+        ep = sample(jax.random.PRNGKey(1), ts)
+        total = None
+        for i in range(cfg.n_way):  # one task at a time
+            g = task_grad(params, ep.support_x[i], ep.support_y[i], ep.query_x[i], ep.query_y[i])
+            total = g if total is None else jax.tree.map(jnp.add, total, g)
+        u, opt_state = update(jax.tree.map(lambda a: a / cfg.n_way, total), opt_state, params)
+        return optax.apply_updates(params, u), opt_state
+
+    return _time(lambda p, s: epoch(p, s)[0], params, opt_state, repeats=repeats)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--full", action="store_true", help="the study's dataset (default: the small config)")
+    p.add_argument("--table1", action="store_true", help="also time every Table I configuration")
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--windows", type=int, default=16, help="windows per repetition")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--decoders", default=",".join(DECODERS), help="decoders timed by --table1")
+    p.add_argument("--skip-base", action="store_true", help="only the --table1 timings")
+    a = p.parse_args()
+    print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}", flush=True)
+    t = time.perf_counter()
+    ds = myo.make_dataset(myo.default_config() if a.full else myo.small_config(), jax.random.PRNGKey(0))
+    ts = normalise(ds.tasks, *stats(ds.tasks, np.arange(ds.tasks.n_tasks)))
+    print(f"dataset: {ts.n_tasks} tasks × {ts.n_shots} shots, {ts.signals.shape[2]} samples "
+          f"({time.perf_counter() - t:.0f} s)", flush=True)
+    print("\n| meta-batch | variant | compile s | epoch ms | speed-up vs loop |\n|---|---|---|---|---|")
+    for n_way in () if a.skip_base else (12, 112):
+        cfg = MAMLConfig(n_way=n_way, windows_per_shot=a.windows)
+        c_l, e_l = loop_epoch_s(ts, "attention_cnn_lstm", cfg, a.repeats)
+        print(f"| {n_way} tasks | per-task Python loop, 1 seed | {c_l:.1f} | {e_l * 1e3:.0f} | 1.0 |", flush=True)
+        c_v, e_v = vmapped_epoch_s(ts, "attention_cnn_lstm", cfg, 1, a.repeats)
+        print(f"| {n_way} tasks | vmapped, 1 seed | {c_v:.1f} | {e_v * 1e3:.0f} | {e_l / e_v:.1f} |", flush=True)
+        c_s, e_s = vmapped_epoch_s(ts, "attention_cnn_lstm", cfg, a.seeds, a.repeats)
+        print(f"| {n_way} tasks | vmapped, {a.seeds} seeds | {c_s:.1f} | {e_s * 1e3:.0f} | "
+              f"{a.seeds * e_l / e_s:.1f} (per seed) |", flush=True)
+    if a.table1:
+        total = 0.0
+        print(f"\n| decoder | N | K | compile s | epoch ms ({a.seeds} seeds) | projected 4000 epochs s |\n"
+              "|---|---|---|---|---|---|")
+        for dec in a.decoders.split(","):
+            for n in (5, 8, 10):
+                for k in (1, 2, 3, 4):
+                    cfg = MAMLConfig(n_way=n, k_shot=k, windows_per_shot=a.windows)
+                    try:
+                        c, e = vmapped_epoch_s(ts, dec, cfg, a.seeds, a.repeats)
+                    except jax.errors.JaxRuntimeError as err:
+                        print(f"| {dec} | {n} | {k} | N/A | N/A | {str(err).splitlines()[0][:80]} |", flush=True)
+                        continue
+                    total += c + 4000 * e
+                    print(f"| {dec} | {n} | {k} | {c:.1f} | {e * 1e3:.1f} | {c + 4000 * e:.0f} |", flush=True)
+        print(f"\nprojected sweep time of these {a.decoders} configurations × 4000 epochs × {a.seeds} seeds: "
+              f"{total / 3600:.2f} h", flush=True)
+
+
+if __name__ == "__main__":
+    main()
