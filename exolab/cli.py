@@ -162,6 +162,29 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from exolab import personalize, scenarios
+    from learners.maml import MAMLConfig
+    from learners.networks.decoders import DECODERS
+    from tasks.myo import SCENARIOS
+
+    decoder = personalize.DECODER_ALIASES.get(args.decoder, args.decoder)
+    chosen = args.scenarios or list(SCENARIOS)
+    bad = [s for s in chosen if s not in SCENARIOS]
+    if decoder not in DECODERS or bad or args.seeds < 1:
+        print(f"error: need a decoder of {', '.join(DECODERS)}, scenarios of {', '.join(SCENARIOS)} and "
+              f"--seeds >= 1 (got {args.decoder!r}, {bad or chosen}, {args.seeds})", file=sys.stderr)
+        return 2
+    try:
+        mc = MAMLConfig(epochs=args.epochs, eval_every=args.eval_every or max(1, args.epochs // 10),
+                        windows_per_shot=args.windows)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    scenarios.run(pathlib.Path(args.out), decoder, mc, args.seeds, args.small, chosen, bar_factory=_Bar)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="exolab",
@@ -205,6 +228,22 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--small", action="store_true", help="the quick simulated dataset (tests, smoke runs)")
     sw.add_argument("--out", default="runs/sweep", help="output folder (default: %(default)s)")
     sw.set_defaults(fn=cmd_sweep)
+    sc = sub.add_parser(
+        "scenarios",
+        help="the four adaptation scenarios: MAML vs the standalone model over seeds (the study's Fig. 5)",
+        description="For each adaptation scenario, meta-train by MAML and train the standalone model with --seeds "
+        "seeds (each its own split and initialisation, one vmapped program) and write fig5.png, table.md (final "
+        "loss mean ± SD, paired t-test, failures above loss 2) and results.json to --out.",
+    )
+    sc.add_argument("--scenarios", type=_csv(str), help="comma-separated subset (default: all four)")
+    sc.add_argument("--decoder", default="attention", help="attention (default), bilstm, cnn_bilstm or ibpa")
+    sc.add_argument("--seeds", type=int, default=5, help="seeds, each with its own split (default: 5)")
+    sc.add_argument("--epochs", type=int, default=4000, help="outer epochs (default: 4000)")
+    sc.add_argument("--eval-every", type=int, help="epochs between evaluations (default: epochs/10)")
+    sc.add_argument("--windows", type=int, default=16, help="windows drawn per repetition (default: 16)")
+    sc.add_argument("--small", action="store_true", help="the quick simulated dataset")
+    sc.add_argument("--out", default="runs/scenarios", help="output folder (default: %(default)s)")
+    sc.set_defaults(fn=cmd_scenarios)
     s = sub.add_parser(
         "simulate",
         help="simulate every robot with a scripted controller, print a summary table, write plots",
