@@ -205,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="simulated exo3 users (default) or the real NinaPro DB1 files in ../shared/data")
     pz.add_argument("--full", action="store_true", help="the study's scale: 4000 epochs, 5 seeds")
     pz.add_argument("--decoder", default="attention", help="attention (default), bilstm, cnn_bilstm or ibpa")
-    pz.add_argument("--epochs", type=int, help="outer epochs (default 150; 4000 with --full)")
+    pz.add_argument("--epochs", type=int, help="outer epochs (default 100; 4000 with --full)")
     pz.add_argument("--eval-every", type=int, help="epochs between test evaluations (default 25; 100 --full)")
     pz.add_argument("--seeds", type=int, help="random restarts run as one vmapped program (default 1; 5 --full)")
     pz.set_defaults(fn=cmd_personalize)

@@ -42,9 +42,9 @@ class PersonalizeConfig:
     small_data: bool = False  # the quick simulated dataset (tests, notebook)
     decoder: str = "attention_cnn_lstm"
     seeds: int = 1
-    maml: MAMLConfig = MAMLConfig(epochs=150, eval_every=25, windows_per_shot=8, eval_windows_per_shot=32)
+    maml: MAMLConfig = MAMLConfig(epochs=100, eval_every=25, windows_per_shot=8, eval_windows_per_shot=32)
     pooled_lr: float = 1e-3
-    scratch_steps: int = 100
+    scratch_steps: int = 10
     scratch_lr: float = 1e-3
 
 
@@ -63,7 +63,8 @@ def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_
         split = myo.scenario_split(ds, scenario, seed=0)
         return ds.tasks, split, {"source": "simulated exo3, 8 users × 14 movements × 5 repetitions",
                                  "scenario": scenario, "targets": "3 joint angles (rad)",
-                                 "targets_in_rad": True, "sample_hz": 1925.125}
+                                 "targets_in_rad": True, "sample_hz": 1925.125,
+                                 "stride_samples": 30}
     if cfg.data == "ninapro":
         from tasks import ninapro
 
@@ -76,7 +77,8 @@ def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_
         split = {"train_tasks": train_t, "test_tasks": test_t, "train_shots": every, "test_shots": every}
         return ts, split, {"source": "NinaPro DB1 exercise 1", "scenario": "subjects 1-10 movements 1-9 → "
                            "subjects 11-13 movements 10-12", "targets": "22 glove sensors (raw units)",
-                           "targets_in_rad": False, "sample_hz": 100.0}
+                           "targets_in_rad": False, "sample_hz": 100.0,
+                           "stride_samples": 1}
     raise ValueError(f"--data must be 'synthetic' or 'ninapro', got {cfg.data!r}")
 
 
@@ -142,7 +144,7 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
     export.save(out / "decoder", lambda w: dec.apply(adapted, (w - st[0][0]) / st[0][1]) * st[1][1] + st[1][0],
                 example, {"network": dec.describe(), "input_normalisation": {"mean": st[0][0], "std": st[0][1]},
                           "output": "future joint angles (T, D), de-normalised", "sample_hz": meta["sample_hz"],
-                          "window_samples": ts.window, "stride_samples": 30,
+                          "window_samples": ts.window, "stride_samples": meta["stride_samples"],
                           "note": "meta-parameters adapted to the first test task"})
     from exolab import personalize_plots
 

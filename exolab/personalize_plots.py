@@ -14,8 +14,6 @@ import numpy as np  # noqa: E402
 
 from tasks.signals import window_starts  # noqa: E402
 
-STRIDE = 30  # the study's buffer read: every 30 EMG samples (16 ms)
-
 
 def _band(ax, x, v, label, color, ls="-"):
     v = np.asarray(v, float)  # (epochs, seeds)
@@ -51,11 +49,11 @@ def curves(histories: dict, path: pathlib.Path, meta: dict) -> pathlib.Path:
 
 
 def prediction(dec, adapted, meta_params, ts, split, st, meta, path: pathlib.Path) -> pathlib.Path:
-    """Sliding-window predictions (every 30 samples) of the first future sample over a held-out repetition."""
+    """Sliding-window predictions (every meta['stride_samples']) of the first future sample on a held-out shot."""
     task, shot = int(split["test_tasks"][0]), int(np.asarray(split["test_shots"])[-1])
     n = int(ts.lengths[task, shot])
     x = (np.asarray(ts.signals[task, shot, :n]) - st[0][0]) / st[0][1]
-    starts = window_starts(n, ts.window, ts.horizon, STRIDE)
+    starts = window_starts(n, ts.window, ts.horizon, meta.get("stride_samples", 30))
     windows = jnp.stack([x[s:s + ts.window] for s in starts])
     truth = np.asarray(ts.targets[task, shot, :n])
     fs = meta["sample_hz"]

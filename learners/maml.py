@@ -54,11 +54,12 @@ class MAMLConfig:
     epochs: int = 4000
     eval_every: int = 100
     first_order: bool = False
+    eval_chunk: int = 1  # test tasks adapted at once (vmapped) during evaluation
 
     def __post_init__(self):
         if self.inner_optimizer not in _INNER:
             raise ValueError(f"inner_optimizer must be one of {sorted(_INNER)}, got {self.inner_optimizer!r}")
-        for f in ("inner_steps", "n_way", "k_shot", "windows_per_shot", "eval_windows_per_shot", "epochs",
+        for f in ("inner_steps", "n_way", "k_shot", "windows_per_shot", "eval_windows_per_shot", "epochs", "eval_chunk",
                   "eval_every"):
             if getattr(self, f) < 1:
                 raise ValueError(f"{f} must be >= 1, got {getattr(self, f)}")
@@ -107,8 +108,9 @@ class MAML:
             return (optax.apply_updates(p, u), s), loss
 
         n = steps or self.config.inner_steps
-        # unrolled: a rolled loop under vmap and second-order grad runs ~5x slower on CPU (measured)
-        (p, _), losses = jax.lax.scan(body, (params, self.inner_opt.init(params)), None, length=n, unroll=min(n, 8))
+        # short loops unrolled: a rolled loop under vmap and second-order grad ran ~5x slower on CPU
+        (p, _), losses = jax.lax.scan(body, (params, self.inner_opt.init(params)), None, length=n,
+                                      unroll=n if n <= 8 else 1)
         return p, losses
 
     def meta_loss(self, params, episode):
@@ -155,10 +157,10 @@ class MAML:
             return (self.loss(pred0, qy), self.loss(pred1, qy), jnp.mean((pred0 - qy) ** 2, axis=(0, 1)),
                     jnp.mean((pred1 - qy) ** 2, axis=(0, 1)))
 
-        # lax.map in groups of 4 tasks: evaluation adapts on up to K·windows per task and vmapping every
-        # test task at once can exhaust memory for the recurrent decoders
+        # eval_chunk tasks at a time: evaluation adapts on up to K·windows per task; vmapping every test
+        # task at once can exhaust memory for the recurrent decoders, and was slower on CPU
         before, after, dim0, dim1 = jax.lax.map(lambda a: per_task(*a), (ep.support_x, ep.support_y, ep.query_x,
-                                                                         ep.query_y), batch_size=4)
+                                                                         ep.query_y), batch_size=self.config.eval_chunk)
         return {"before": before, "after": after, "before_per_dim": dim0, "after_per_dim": dim1,
                 "task_ids": ep.task_ids}
 

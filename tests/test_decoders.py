@@ -6,7 +6,14 @@ import numpy as np
 import optax
 import pytest
 
-from learners.networks.decoders import DECODERS, make_decoder, make_inference_fn
+from learners.networks.decoders import (
+    DECODERS,
+    make_controller_fn,
+    make_decoder,
+    make_inference_fn,
+    supervised_loss,
+    teacher_forcing_schedule,
+)
 
 W, C, T, D = 40, 6, 5, 3
 
@@ -65,3 +72,21 @@ def test_adam_fits_a_synthetic_task_well_below_the_mean(name):
 def test_unknown_decoder_is_rejected():
     with pytest.raises(ValueError, match="choose one of"):
         make_decoder("transformer", 5, 3)
+
+
+def test_teacher_forcing_feeds_true_positions_and_controller_takes_the_last():
+    dec = make_decoder("attention_cnn_lstm", horizon=4, out_dim=3)
+    x = jax.random.normal(jax.random.PRNGKey(0), (32, 6))
+    y = jax.random.normal(jax.random.PRNGKey(1), (4, 3)) * 5
+    p = dec.init(jax.random.PRNGKey(2), x)
+    free = dec.apply(p, x)
+    forced = dec.apply(p, x, y, 1.0, jax.random.PRNGKey(3))
+    np.testing.assert_allclose(forced[0], free[0], rtol=1e-6)  # the first step never sees a target
+    assert not np.allclose(forced[1:], free[1:])
+    np.testing.assert_allclose(dec.apply(p, x, y, 0.0, jax.random.PRNGKey(3)), free, rtol=1e-6)
+    np.testing.assert_allclose(make_controller_fn(dec)(p)(x), free[-1], rtol=1e-6)
+    sched = teacher_forcing_schedule(100)
+    assert float(sched(0)) == 1.0 and float(sched(50)) == pytest.approx(0.5) and float(sched(100)) == 0.0
+    xs, ys = jnp.stack([x] * 2), jnp.stack([y] * 2)
+    assert float(supervised_loss(dec, p, xs, ys, jax.random.PRNGKey(4), 1.0)) != pytest.approx(
+        float(supervised_loss(dec, p, xs, ys, jax.random.PRNGKey(4), 0.0)))

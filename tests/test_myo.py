@@ -98,3 +98,22 @@ def test_personalisation_matters_a_decoder_of_six_users_does_worse_on_new_users(
     reps, users = myo_gap.personalisation_gap(ds, seed=0, steps=800)
     print(f"attention CNN-LSTM on six users: unseen repetitions {reps:.4f}, unseen users {users:.4f}")
     assert users > 1.5 * reps
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="measured (benchmarks/dropped_channels.py): CNN-Bi-LSTM degrades less than "
+                   "attention when EMG channels are dropped; the study's claim holds only against Bi-LSTM and IBPA")
+def test_attention_tolerates_dropped_channels_better_than_every_baseline(ds):
+    from learners.networks.decoders import DECODERS
+    from tasks.taskset import normalise, stats
+
+    tasks = np.arange(ds.tasks.n_tasks)
+    ts = normalise(ds.tasks, *stats(ds.tasks, tasks, np.arange(4)))
+    key = jax.random.PRNGKey(7)
+    ratio = {}
+    for name in DECODERS:
+        dec, params = myo_gap.train_decoder(ts, name, tasks, np.arange(4), 800, 0)
+        intact = myo_gap.evaluate(ts, dec, params, tasks, [4], key)
+        masks = [np.where(np.arange(21) == c, 0.0, 1.0) for c in range(9)]
+        ratio[name] = np.mean([myo_gap.evaluate(ts, dec, params, tasks, [4], key, m) for m in masks]) / intact
+    assert all(ratio["attention_cnn_lstm"] < ratio[n] for n in DECODERS if n != "attention_cnn_lstm"), ratio

@@ -8,6 +8,7 @@ import pytest
 from exolab import cli, personalize
 from learners import export
 from learners.maml import MAMLConfig
+from tasks import ninapro
 
 TINY = personalize.PersonalizeConfig(
     small_data=True, seeds=2, scratch_steps=3,
@@ -63,3 +64,14 @@ def test_cli_rejects_unknown_decoder_and_bad_seeds(capsys):
     assert "unknown --decoder" in capsys.readouterr().err
     assert cli.main(["personalize", "--seeds", "0", "--out", "/tmp/exolab-unused"]) == 2
     assert "--seeds" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not ninapro.DEFAULT_DIR.is_dir(), reason=f"NinaPro DB1 files not found in {ninapro.DEFAULT_DIR}")
+def test_ninapro_protocol_runs_on_the_real_files(tmp_path):
+    cfg = personalize.PersonalizeConfig(
+        data="ninapro", seeds=1, scratch_steps=3,
+        maml=MAMLConfig(epochs=2, eval_every=1, n_way=4, windows_per_shot=2, eval_windows_per_shot=4))
+    r = personalize.run(cfg, tmp_path, log=lambda *a: None)
+    assert r["meta"]["source"].startswith("NinaPro") and not r["meta"]["targets_in_rad"]
+    assert all(np.isfinite(v["mse"][0]) and "rmse_deg" not in v for v in r["final"].values())
+    assert export.load(tmp_path / "decoder").manifest["input"]["shape"] == ["batch", 25, 10]

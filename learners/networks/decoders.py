@@ -5,7 +5,9 @@ returns a `Decoder` with `init(key, window) -> params` and
 `apply(params, window, targets=None, teacher_forcing=0.0, key=None) -> (T, D)`
 for one unbatched window (W, C); `vmap` over windows and tasks outside.
 `make_inference_fn(decoder)(params) -> fn(window)` is what gets jitted and
-exported.
+exported; `make_controller_fn` returns only the last predicted position, the
+exoskeleton controller's desired position. `supervised_loss` trains with
+teacher forcing at a ratio that `teacher_forcing_schedule` decays.
 
 - `attention_cnn_lstm`: three-layer 1-D CNN encoder → K feature vectors a_j;
   energy e_ij = vᵀ ReLU(W_h h_{i−1} + W_a a_j); α_i = softmax_j(e_ij);
@@ -27,6 +29,7 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import optax
 
 
 class CNNEncoder(nn.Module):
@@ -155,3 +158,24 @@ def make_inference_fn(decoder: Decoder):
         return lambda window: decoder.apply(params, window)
 
     return make
+
+
+def make_controller_fn(decoder: Decoder):
+    """params -> fn(window (W, C)) -> (D,): the last of the T predicted positions, the controller's set-point."""
+
+    def make(params):
+        return lambda window: decoder.apply(params, window)[-1]
+
+    return make
+
+
+def teacher_forcing_schedule(steps: int, start: float = 1.0, end: float = 0.0) -> optax.Schedule:
+    """Ratio of decoder steps fed the true previous position, decaying linearly from start to end over steps."""
+    return optax.linear_schedule(start, end, steps)
+
+
+def supervised_loss(decoder: Decoder, params, x, y, key, teacher_forcing: float = 0.0):
+    """MSE of a batch x (B, W, C) against y (B, T, D), each window with its own teacher-forcing draw."""
+    keys = jax.random.split(key, x.shape[0])
+    pred = jax.vmap(lambda w, t, k: decoder.apply(params, w, t, teacher_forcing, k))(x, y, keys)
+    return jnp.mean((pred - y) ** 2)
