@@ -4,19 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import sys
-import tempfile
 
 from mjx_models import ALL_MODELS
 
 
 def _atomic_write_text(path: pathlib.Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    from learners.export import atomic_write
+
+    atomic_write(path, text.encode())
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

@@ -152,7 +152,7 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
              personalize_plots.prediction(dec, adapted, meta_params, ts, split, st, meta,
                                           out / "prediction.png")]
     summary = format_summary(results)
-    (out / "summary.md").write_text(summary + "\n")
+    export.atomic_write(out / "summary.md", (summary + "\n").encode())
     log(summary)
     log(f"\nwrote {out / 'results.json'}, {out / 'summary.md'}, {', '.join(map(str, plots))}, "
         f"checkpoints in {out / 'checkpoints'}, exported decoder in {out / 'decoder'}")
@@ -199,9 +199,7 @@ def _timing(maml, dec, params, ts, split, st, key) -> dict:
 
 
 def _write_json(path: pathlib.Path, obj) -> None:
-    from learners.export import _atomic_write, _jsonable
-
-    _atomic_write(path, (json.dumps(_jsonable(obj), indent=2) + "\n").encode())
+    export.atomic_write(path, (json.dumps(export.jsonable(obj), indent=2) + "\n").encode())
 
 
 def _ms(v) -> str:

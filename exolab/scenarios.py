@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.stats
 
-from learners.export import _atomic_write
+from learners.export import atomic_write
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.meta_train import make_evaluator, train
 from learners.networks.decoders import make_decoder
@@ -80,8 +80,8 @@ def write_outputs(out: pathlib.Path, results: dict, seeds: int) -> None:
                     f"{r['maml_failures']} / {r['standalone_failures']} |")
     text = (f"Final test query MSE (z-scored joint angles², mean ± SD over {seeds} seeds, each its own split and "
             f"initialisation); a loss above {FAILURE_LOSS} counts as a failure.\n\n" + "\n".join(rows) + "\n")
-    _atomic_write(out / "table.md", text.encode())
-    _atomic_write(out / "results.json", (json.dumps(results) + "\n").encode())
+    atomic_write(out / "table.md", text.encode())
+    atomic_write(out / "results.json", (json.dumps(results) + "\n").encode())
 
     fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 3.6), squeeze=False)
     for ax, (sc, r) in zip(axes[0], results.items(), strict=True):

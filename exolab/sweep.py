@@ -19,7 +19,7 @@ import jax
 import numpy as np
 
 from exolab import personalize
-from learners.export import _atomic_write
+from learners.export import atomic_write
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.meta_train import make_evaluator, train
 from learners.networks.decoders import make_decoder
@@ -72,7 +72,7 @@ def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLCo
             except (ValueError, MemoryError, jax.errors.JaxRuntimeError) as e:
                 rec = {"status": "N/A", "reason": f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"}
             rec |= {"decoder": dec, "ways": n, "shots": k, "seeds": seeds, "epochs": cfg.epochs}
-            _atomic_write(out / "configs" / f"{name}.json", (json.dumps(rec) + "\n").encode())
+            atomic_write(out / "configs" / f"{name}.json", (json.dumps(rec) + "\n").encode())
             if bar:
                 bar.update(1)
         if bar:
@@ -103,7 +103,7 @@ def write_outputs(out: pathlib.Path, records: list[dict], decoders, ways, shots)
         reason = r.get("reason", "").replace(",", ";").replace("\n", " ")
         lines.append(f"{r['decoder']},{r['ways']},{r['shots']},{r['seeds']},{r['epochs']},{r['status']},"
                      f"{m.mean():.5f},{m.std():.5f},{deg:.3f},{r.get('wall_s', float('nan')):.1f},{reason}")
-    _atomic_write(out / "results.csv", ("\n".join(lines) + "\n").encode())
+    atomic_write(out / "results.csv", ("\n".join(lines) + "\n").encode())
     by = {(r["decoder"], r["ways"], r["shots"]): r for r in records}
     head = "| decoder | N-way | " + " | ".join(f"{k}-shot" for k in shots) + " |"
     md = ["Final evaluation query MSE after adaptation (z-scored targets², mean ± SD over seeds)", "", head,
@@ -111,7 +111,7 @@ def write_outputs(out: pathlib.Path, records: list[dict], decoders, ways, shots)
     for d in decoders:
         for n in ways:
             md.append(f"| {SHORT.get(d, d)} | {n} | " + " | ".join(_cell(by[(d, n, k)]) for k in shots) + " |")
-    _atomic_write(out / "table.md", ("\n".join(md) + "\n").encode())
+    atomic_write(out / "table.md", ("\n".join(md) + "\n").encode())
 
     fig, axes = plt.subplots(1, len(decoders), figsize=(3.2 * len(decoders) + 1, 3.2), squeeze=False)
     grid = np.array([[[np.mean(by[(d, n, k)]["final_mse"]) if by[(d, n, k)]["status"] == "ok" else np.nan

@@ -23,18 +23,20 @@ import numpy as np
 MANIFEST_VERSION = 1
 
 
-def _atomic_write(path: pathlib.Path, data: bytes) -> None:
+def atomic_write(path: pathlib.Path, data: bytes) -> None:
+    """Write `data` to a temporary file beside `path`, then rename it over `path`."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     with os.fdopen(fd, "wb") as f:
         f.write(data)
     os.replace(tmp, path)
 
 
-def _jsonable(x: Any) -> Any:
+def jsonable(x: Any) -> Any:
+    """`x` with arrays and numpy scalars turned into lists and Python numbers."""
     if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
+        return {k: jsonable(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, np.ndarray | jax.Array):
         return np.asarray(x).tolist()
     if isinstance(x, np.generic):
@@ -56,10 +58,10 @@ def save(path, fn: Callable, example: np.ndarray, manifest: dict | None = None) 
         "input": {"shape": ["batch", *example.shape], "dtype": str(example.dtype)},
         "output": {"shape": ["batch", *out.shape[1:]], "dtype": str(out.dtype)},
         "versions": {"jax": jax.__version__, "exolab": _exolab_version()},
-        **_jsonable(manifest or {}),
+        **jsonable(manifest or {}),
     }
-    _atomic_write(path / "function.stablehlo", bytes(exp.serialize()))
-    _atomic_write(path / "manifest.json", (json.dumps(meta, indent=2) + "\n").encode())
+    atomic_write(path / "function.stablehlo", bytes(exp.serialize()))
+    atomic_write(path / "manifest.json", (json.dumps(meta, indent=2) + "\n").encode())
     return path
 
 
