@@ -182,6 +182,37 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+class _StepBar:
+    """tqdm bar over environment steps showing the latest training episode return."""
+
+    def __init__(self, total: int):
+        from tqdm import tqdm
+
+        self._bar = tqdm(total=total, desc="ppo", unit="step", unit_scale=True, file=sys.stderr, dynamic_ncols=True)
+
+    def update(self, steps: int, record) -> None:
+        self._bar.update(steps - self._bar.n)
+        self._bar.set_postfix_str(f"return {record['episode_return']:.2f}")
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+def cmd_rl(args: argparse.Namespace) -> int:
+    from exolab import rl
+
+    overrides = {k: v for k, v in (("total_timesteps", args.steps), ("num_envs", args.envs),
+                                   ("seed", args.seed), ("fes_arm", args.fes_arm)) if v is not None}
+    try:
+        cfg = rl.config_for(args.env, **overrides)
+        cfg.ppo.validate()
+        rl.run(cfg, pathlib.Path(args.out or f"runs/rl_{args.env}"), progress_factory=_StepBar)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="exolab",
@@ -241,6 +272,23 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--small", action="store_true", help="the quick simulated dataset")
     sc.add_argument("--out", default="runs/scenarios", help="output folder (default: %(default)s)")
     sc.set_defaults(fn=cmd_scenarios)
+    r = sub.add_parser(
+        "rl",
+        help="train PPO on an environment and evaluate it the way its study did",
+        description="Train PPO (one jitted program per chunk of iterations, a progress bar over environment "
+        "steps, orbax checkpoints: a rerun resumes) on --env and evaluate: greedy return (cartpole, mountaincar), "
+        "the FES study's Table 1 and spasm test on the MJX arm (fes), success rate per target region "
+        "(lap_reach). Writes results.json, summary.md, plots and the exported policy to --out.",
+    )
+    r.add_argument("--env", default="cartpole", choices=("cartpole", "mountaincar", "fes", "lap_reach"),
+                   help="environment (default: %(default)s)")
+    r.add_argument("--steps", type=int, help="total environment steps (default: per environment, see exolab.rl)")
+    r.add_argument("--envs", type=int, help="parallel environments (default: per environment)")
+    r.add_argument("--fes-arm", choices=("model", "mjx"),
+                   help="fes: train on the study's learned arm model (default) or on the MJX arm itself")
+    r.add_argument("--seed", type=int, help="PRNG seed (default: 0)")
+    r.add_argument("--out", help="output folder (default: runs/rl_<env>)")
+    r.set_defaults(fn=cmd_rl)
     s = sub.add_parser(
         "simulate",
         help="simulate every robot with a scripted controller, print a summary table, write plots",

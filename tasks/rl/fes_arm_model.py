@@ -1,4 +1,4 @@
-"""The FES study's learned arm model: a 20-minute ramp acquisition on `fes_elbow` and a 9-tanh-unit network fitted to it.
+"""The FES study's learned arm model: a 20-minute ramp acquisition on `fes_elbow` and a 9-tanh-unit net fitted to it.
 
 Protocol (the study's): pulse-width ramps 0 → peak → 0 µs on the biceps, then the triceps, then both
 (co-contraction), 5 s of rest between ramps, repeated for `duration_s`; peaks drawn in [200, 400] µs.

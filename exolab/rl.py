@@ -1,0 +1,204 @@
+"""`exolab rl`: train PPO on one environment, evaluate it the way its study did, plot, export the policy.
+
+Evaluations: CartPole/MountainCar — greedy return over 10 episodes; FES reach — the study's Table 1
+(absolute error, settling time, smoothness; 10 repetitions per test target with a ±2° start jitter) and the
+spasm test on the MJX arm, whichever arm it was trained on; laparoscope — success rate over 10 trials in each
+of the four target regions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from learners import export
+from learners.checkpoint import Checkpointer
+from learners.ppo import PPOConfig, make_inference_fn, make_train
+from learners.rl_eval import episode_returns
+from tasks.rl import make
+from tasks.rl.fes_reach import TEST_TARGETS_DEG, FesReach, rollout, table1_metrics
+from tasks.rl.lap_reach import REGIONS, LapReach
+
+ENV_CHOICES = ("cartpole", "mountaincar", "fes", "lap_reach")
+
+DEFAULTS: dict[str, PPOConfig] = {
+    "cartpole": PPOConfig(num_envs=4, num_steps=128, total_timesteps=300_000),
+    "mountaincar": PPOConfig(num_envs=16, num_steps=128, total_timesteps=1_000_000, ent_coef=0.01),
+    # the study's 2×10 tanh Gaussian policy; one 60-step episode per environment per iteration
+    "fes": PPOConfig(num_envs=64, num_steps=60, total_timesteps=1_000_000, lr=1e-3, actor_hidden=(10, 10),
+                     ent_coef=0.0, update_epochs=10, clip_value=False, init_log_std=-0.5),
+    "lap_reach": PPOConfig(num_envs=256, num_steps=128, total_timesteps=5_000_000, lr=3e-4, ent_coef=0.0,
+                           update_epochs=4, num_minibatches=8, clip_value=False, reward_scale=0.05,
+                           gamma=0.99, actor_hidden=(256, 256), critic_hidden=(256, 256)),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class RLRun:
+    env: str = "cartpole"
+    ppo: PPOConfig = DEFAULTS["cartpole"]
+    fes_arm: str = "model"  # FES training arm: "model" (the study's learned arm) or "mjx"
+    seed: int = 0
+
+
+def config_for(env: str, **overrides) -> RLRun:
+    """The default run for `env` with PPO fields in `overrides` (e.g. total_timesteps, num_envs) replaced."""
+    if env not in DEFAULTS:
+        raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENV_CHOICES)}")
+    ppo_fields = {f.name for f in dataclasses.fields(PPOConfig)}
+    bad = set(overrides) - ppo_fields - {"fes_arm", "seed"}
+    if bad:
+        raise ValueError(f"unknown option(s) {sorted(bad)}")
+    ppo = dataclasses.replace(DEFAULTS[env], **{k: v for k, v in overrides.items() if k in ppo_fields})
+    rest = {k: v for k, v in overrides.items() if k not in ppo_fields}
+    if rest.get("fes_arm", "model") not in ("model", "mjx"):
+        raise ValueError(f"fes_arm must be 'model' or 'mjx', got {rest['fes_arm']!r}")
+    return RLRun(env=env, ppo=ppo, **rest)
+
+
+def build_env(run: RLRun, log: Callable[[str], None]):
+    """(training env, evaluation env, report) for `run`."""
+    if run.env in ("cartpole", "mountaincar"):
+        env = make(run.env)
+        return env, env, {}
+    if run.env == "lap_reach":
+        env = LapReach()
+        return env, env, {}
+    real = FesReach(init_noise_deg=2.0)
+    if run.fes_arm == "mjx":
+        return FesReach(), real, {"training_arm": "mjx fes_elbow"}
+    from tasks.rl.fes_arm_model import fit_arm_model
+
+    log("acquiring 20 min of ramps on the MJX arm and fitting the 9-unit arm model ...")
+    model, rep = fit_arm_model(jax.random.PRNGKey(run.seed + 1000))
+    log(f"arm model: {rep['n_samples']} samples, one-step validation RMSE {rep['val_rmse_deg']:.3f}° "
+        f"(φ), {rep['val_rmse_deg_s']:.2f}°/s (φ̇)")
+    return FesReach(arm_model=model), real, {"training_arm": "learned arm model", "arm_model": rep}
+
+
+def _stats(values) -> dict:
+    """mean and SD over the finite values (None if none is), and how many were finite."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return {"mean": float(v.mean()) if v.size else None, "sd": float(v.std()) if v.size else None,
+            "n_valid": int(v.size)}
+
+
+def evaluate(run: RLRun, env, policy, key) -> dict:
+    """The study's evaluation of `policy` on `env` (see the module docstring)."""
+    if run.env in ("cartpole", "mountaincar"):
+        rets, lens = jax.jit(lambda k: episode_returns(env, policy, k, env.max_steps))(jax.random.split(key, 10))
+        return {"greedy_return_mean": float(rets.mean()), "greedy_return_sd": float(rets.std()),
+                "returns": np.asarray(rets).tolist()}
+    if run.env == "lap_reach":
+        def trial(k, region):
+            s = env.reset_in_region(k, region)
+
+            def body(c, _):
+                s, reached, steps = c
+                s = env.step(s, policy(s.obs))
+                return (s, jnp.maximum(reached, s.info["reached"]), steps + (1 - reached)), None
+
+            zero = jnp.zeros((), jnp.float32)
+            (s, reached, steps), _ = jax.lax.scan(body, (s, zero, zero), None, length=env.episode_steps)
+            return reached, steps
+
+        keys = jax.random.split(key, 10)
+        out = {}
+        f = jax.jit(jax.vmap(trial, in_axes=(0, None)))
+        for r, name in enumerate(REGIONS):
+            reached, steps = f(keys, r)
+            out[name] = {"successes": int(np.sum(reached)), "trials": 10,
+                         "mean_steps_to_reach": float(np.mean(np.asarray(steps)[np.asarray(reached) > 0]))
+                         if np.any(reached) else None}
+        out["success_rate"] = sum(v["successes"] for v in out.values()) / (10 * len(REGIONS))
+        return out
+    # FES: Table 1 on the real (MJX) arm, 10 repetitions per test target, then the spasm test
+    steps, dt = 60, env.robot.dt
+    reach = jax.jit(jax.vmap(lambda k, tg: rollout(env, policy, k, tg, steps), in_axes=(0, None)))
+    table, curves = {}, {}
+    for tg in TEST_TARGETS_DEG:
+        ang, vel = (np.asarray(a) for a in reach(jax.random.split(jax.random.fold_in(key, int(tg)), 10), tg))
+        rows = [table1_metrics(a, v, tg, dt) for a, v in zip(ang, vel, strict=True)]
+        table[f"{tg:.0f}"] = {k: _stats([r[k] for r in rows]) for k in rows[0]}
+        curves[f"{tg:.0f}"] = ang[0].tolist()
+    spasm_at, check_after = 3.0, 2.0
+    n = int(round((spasm_at + check_after) / dt))
+    ang, _ = jax.jit(lambda k: rollout(env, policy, k, 140.0, n, spasm_onset_s=spasm_at))(key)
+    ang = np.asarray(ang)
+    spasm = {"target_deg": 140.0, "onset_s": spasm_at, "angle_before_deg": float(ang[int(spasm_at / dt)]),
+             "angle_2s_after_deg": float(ang[-1]), "peak_deviation_deg": float(np.max(np.abs(ang[int(spasm_at / dt):]
+                                                                                              - 140.0))),
+             "curve": ang.tolist()}
+    return {"table1": table, "curves": curves, "spasm": spasm}
+
+
+def run(cfg: RLRun, out, log: Callable[[str], None] = print, progress_factory=None) -> dict:
+    """Train, evaluate, plot and export into `out`; resumes a killed training from `out/checkpoints`."""
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    key = jax.random.PRNGKey(cfg.seed)
+    train_env, eval_env, report = build_env(cfg, log)
+    ppo = make_train(cfg.ppo, train_env)
+    description = {"env": cfg.env, "fes_arm": cfg.fes_arm, "seed": cfg.seed,
+                   "ppo": export.jsonable(dataclasses.asdict(cfg.ppo))}
+    ck = Checkpointer(out / "checkpoints", every=max(1, cfg.ppo.num_updates // 10))
+    bar = progress_factory(cfg.ppo.num_updates * cfg.ppo.batch_size) if progress_factory else None
+    t0 = time.perf_counter()
+    ts, history = ppo.run(key, chunk=max(1, cfg.ppo.num_updates // 50), checkpointer=ck, description=description,
+                          progress_fn=bar.update if bar else None)
+    train_s = time.perf_counter() - t0
+    if bar:
+        bar.close()
+    ck.close()
+    policy = make_inference_fn(ppo)(ts.params, ts.obs_stats)
+    log("evaluating ...")
+    results = {"env": cfg.env, "description": description, "train_wall_s": train_s,
+               "env_steps": cfg.ppo.num_updates * cfg.ppo.batch_size, **report,
+               "evaluation": evaluate(cfg, eval_env, policy, jax.random.PRNGKey(cfg.seed + 1)),
+               "history": history}
+    obs = np.zeros((eval_env.observation_size,), np.float32)
+    export.save(out / "policy", jax.vmap(policy), obs,
+                {"env": cfg.env, "observation_size": eval_env.observation_size,
+                 "action": "index" if ppo.discrete else "[-1, 1] per dimension", "network": description})
+    from exolab.rl_plots import plot_results
+
+    results["plots"] = [str(p) for p in plot_results(results, out)]
+    export.atomic_write(out / "results.json", (json.dumps(export.jsonable(results), indent=1) + "\n").encode())
+    summary = format_summary(results)
+    export.atomic_write(out / "summary.md", (summary + "\n").encode())
+    log(summary)
+    return results
+
+
+def format_summary(r: dict) -> str:
+    ev = r["evaluation"]
+    lines = [f"# PPO on {r['env']}: {r['env_steps']:,} env-steps in {r['train_wall_s']:.0f} s", ""]
+    if "greedy_return_mean" in ev:
+        lines.append(f"greedy return over 10 episodes: {ev['greedy_return_mean']:.1f} ± {ev['greedy_return_sd']:.1f}")
+    elif "success_rate" in ev:
+        lines += ["| region | successes / 10 | mean steps to reach |", "|---|---|---|"]
+        lines += [f"| {k} | {v['successes']} | {v['mean_steps_to_reach'] or '—'} |"
+                  for k, v in ev.items() if isinstance(v, dict)]
+        lines.append(f"\nsuccess rate {ev['success_rate']:.0%} (the thesis: 2–3 in 10)")
+    else:
+        lines += [f"trained on the {r['training_arm']}; evaluated on the MJX arm, 10 repetitions per target",
+                  "", "| target ° | abs. error ° | settling s | smoothness |", "|---|---|---|---|"]
+        for tg, m in ev["table1"].items():
+            st = m["settling_s"]
+            settle = "never settled" if st["mean"] is None else f"{st['mean']:.2f} ± {st['sd']:.2f}"
+            if st["mean"] is not None and st["n_valid"] < 10:
+                settle += f" ({st['n_valid']}/10 settled)"
+            lines.append(f"| {tg} | {m['abs_error_deg']['mean']:.2f} ± {m['abs_error_deg']['sd']:.2f} | {settle} | "
+                         f"{m['smoothness']['mean']:.2f} |")
+        s = ev["spasm"]
+        lines.append(f"\nspasm at {s['onset_s']} s while holding 140°: peak deviation {s['peak_deviation_deg']:.1f}°, "
+                     f"angle 2 s later {s['angle_2s_after_deg']:.1f}°")
+    return "\n".join(lines)
