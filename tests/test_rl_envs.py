@@ -54,7 +54,7 @@ def test_time_limit_is_a_truncation():
     s = fes.reset(jax.random.PRNGKey(0))
     for _ in range(5):
         s = fes.step(s, jnp.zeros(2))
-    assert float(s.done) == 1.0 and float(s.info["truncation"]) == 1.0 and int(s.info["steps"]) == 5
+    assert float(s.done) == 1.0 and float(s.info["truncation"]) == 1.0 and int(s.info["step_count"]) == 5
 
 
 def test_protocol_and_histories():

@@ -34,8 +34,8 @@ class GymnaxEnv(Env):
         terminated = self._env.is_terminated(env_state, self._params)
         truncated = self._env.is_truncated(env_state, self._params) & ~terminated
         done = (terminated | truncated).astype(jnp.float32)
-        info = {"key": key, "truncation": truncated.astype(jnp.float32)}
-        return State(env_state, obs.astype(jnp.float32), reward.astype(jnp.float32), done, {}, info)
+        info = {**state.info, "key": key, "truncation": truncated.astype(jnp.float32)}
+        return State(env_state, obs.astype(jnp.float32), reward.astype(jnp.float32), done, state.metrics, info)
 
     @property
     def observation_size(self) -> int:

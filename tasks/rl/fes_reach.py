@@ -68,7 +68,7 @@ class FesReach(Env):
         err = info["target"] - kin[0]
         info = {**info, "h": next_history(info["h"], pw, self.robot.dt), "t": info["t"] + self.robot.dt}
         info, done = count_step(info, diverged, self.episode_steps)
-        metrics = {"abs_error_deg": jnp.rad2deg(jnp.abs(err))}
+        metrics = {**state.metrics, "abs_error_deg": jnp.rad2deg(jnp.abs(err))}
         return State(pipeline, self._obs(kin, info["target"]), -(err**2), done, metrics, info)
 
     @property

@@ -62,7 +62,7 @@ class LapReach(Env):
         reward = jnp.where(closer, 0.05 + 0.1 * jnp.exp(-d), -0.05) + 200.0 * reached
         info, done = count_step({**state.info, "distance": d, "reached": reached.astype(jnp.float32)},
                                 reached | (rs.done > 0), self.episode_steps)
-        return State(rs, rs.obs, reward.astype(jnp.float32), done, {"distance": d}, info)
+        return State(rs, rs.obs, reward.astype(jnp.float32), done, {**state.metrics, "distance": d}, info)
 
     @property
     def observation_size(self) -> int:
