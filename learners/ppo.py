@@ -185,13 +185,19 @@ class PPO:
     def _decay(self, start, final, frac):
         return start if final is None else start + (final - start) * frac
 
-    def update(self, ts: TrainState, hp: dict | None = None) -> tuple[TrainState, dict]:
-        """One iteration: rollout, GAE, minibatch epochs. Returns (ts, metrics of scalars)."""
-        c, env, policy = self.config, self.env, self.policy
-        hp = self.hparams if hp is None else hp
+    def schedule(self, ts: TrainState, hp: dict) -> tuple[jax.Array, jax.Array, jax.Array | None]:
+        """(learning rate, clip ratio, KL threshold or None) at this iteration."""
+        c = self.config
         frac = ts.update / c.num_updates
         lr = hp["lr"] * (1.0 - frac) if c.anneal_lr else hp["lr"]
-        clip_eps = self._decay(hp["clip_eps"], c.clip_eps_final, frac)
+        kl_max = None if c.target_kl is None else self._decay(c.target_kl, c.target_kl_final, frac)
+        return lr, self._decay(hp["clip_eps"], c.clip_eps_final, frac), kl_max
+
+    def rollout(self, ts: TrainState, hp: dict):
+        """`num_steps` vectorised steps. Returns ((env_state, key, ep_return, last_return), traj) with traj
+        (T, N, ...) of obs (normalised), raw_obs, raw_next_obs (before any reset), action, logp, value,
+        reward (scaled, truncations bootstrapped), done, terminal (done and not a truncation)."""
+        c, env, policy = self.config, self.env, self.policy
         norm = lambda o: self._normalize(ts.obs_stats, o)
         v_fn = lambda o: self.critic.apply(ts.params["critic"], o)
 
@@ -210,22 +216,24 @@ class PPO:
             ep_ret = ep_ret + nxt.reward
             last_ret = jnp.where(done > 0, ep_ret, last_ret)
             ep_ret = jnp.where(done > 0, 0.0, ep_ret)
-            tr = {"obs": obs, "raw_obs": env_state.obs, "action": action, "logp": logp, "value": value,
-                  "reward": reward, "done": done}
+            tr = {"obs": obs, "raw_obs": env_state.obs, "raw_next_obs": nxt.obs, "action": action, "logp": logp,
+                  "value": value, "reward": reward, "raw_reward": c.reward_scale * nxt.reward, "done": done,
+                  "terminal": done * (1.0 - trunc)}
             return (_where(done > 0, fresh, nxt), key, ep_ret, last_ret), tr
 
-        (env_state, key, ep_ret, last_ret), traj = jax.lax.scan(
-            env_step, (ts.env_state, ts.key, ts.ep_return, ts.last_return), None, length=c.num_steps)
-        last_v = v_fn(norm(env_state.obs))
-        adv, target = gae(traj["reward"], traj["value"], traj["done"], last_v, hp["gamma"], hp["gae_lambda"])
-        batch = {k: traj[k].reshape((c.batch_size,) + traj[k].shape[2:]) for k in ("obs", "action", "logp", "value")}
-        batch["adv"], batch["target"] = adv.reshape(-1), target.reshape(-1)
-        kl_max = None if c.target_kl is None else self._decay(c.target_kl, c.target_kl_final, frac)
+        return jax.lax.scan(env_step, (ts.env_state, ts.key, ts.ep_return, ts.last_return), None,
+                            length=c.num_steps)
+
+    def ppo_epochs(self, params, opt_state, batch: dict, key, hp: dict, lr, clip_eps, kl_max, epochs: int):
+        """`epochs` passes of `num_minibatches` clipped-surrogate steps over batch (B, ...), stopping once an
+        epoch's mean KL exceeds kl_max. Returns (params, opt_state, metrics averaged, epochs_run summed)."""
+        c, policy = self.config, self.policy
+        size = jax.tree.leaves(batch)[0].shape[0]
         loss_fn = jax.value_and_grad(compute_ppo_loss, has_aux=True)
 
         def epoch(carry, k):
             params, opt_state, stopped = carry
-            perm = jax.random.permutation(k, c.batch_size)
+            perm = jax.random.permutation(k, size)
             mbs = jax.tree.map(lambda x: x[perm].reshape((c.num_minibatches, -1) + x.shape[1:]), batch)
 
             def minibatch(carry, mb):
@@ -244,13 +252,29 @@ class PPO:
                 stopped = stopped | (m["approx_kl"] > kl_max)
             return (params, opt_state, stopped), m
 
-        key, k_epochs = jax.random.split(key)
-        (params, opt_state, _), m = jax.lax.scan(
-            epoch, (ts.params, ts.opt_state, jnp.zeros((), bool)), jax.random.split(k_epochs, c.update_epochs))
-        metrics = {k: (v.sum() if k == "epochs_run" else v.mean()) for k, v in m.items()}
+        (params, opt_state, _), m = jax.lax.scan(epoch, (params, opt_state, jnp.zeros((), bool)),
+                                                 jax.random.split(key, epochs))
+        return params, opt_state, {k: (v.sum() if k == "epochs_run" else v.mean()) for k, v in m.items()}
+
+    def episode_metrics(self, ts: TrainState, last_ret) -> dict:
         seen = ~jnp.isnan(last_ret)
-        metrics["episode_return"] = jnp.where(seen.any(), jnp.nansum(last_ret) / jnp.maximum(seen.sum(), 1), jnp.nan)
-        metrics["env_steps"] = (ts.update + 1) * c.batch_size
+        ret = jnp.where(seen.any(), jnp.nansum(last_ret) / jnp.maximum(seen.sum(), 1), jnp.nan)
+        return {"episode_return": ret, "env_steps": (ts.update + 1) * self.config.batch_size}
+
+    def update(self, ts: TrainState, hp: dict | None = None) -> tuple[TrainState, dict]:
+        """One iteration: rollout, GAE, minibatch epochs. Returns (ts, metrics of scalars)."""
+        c = self.config
+        hp = self.hparams if hp is None else hp
+        lr, clip_eps, kl_max = self.schedule(ts, hp)
+        (env_state, key, ep_ret, last_ret), traj = self.rollout(ts, hp)
+        last_v = self.critic.apply(ts.params["critic"], self._normalize(ts.obs_stats, env_state.obs))
+        adv, target = gae(traj["reward"], traj["value"], traj["done"], last_v, hp["gamma"], hp["gae_lambda"])
+        batch = {k: traj[k].reshape((c.batch_size,) + traj[k].shape[2:]) for k in ("obs", "action", "logp", "value")}
+        batch["adv"], batch["target"] = adv.reshape(-1), target.reshape(-1)
+        key, k_epochs = jax.random.split(key)
+        params, opt_state, metrics = self.ppo_epochs(ts.params, ts.opt_state, batch, k_epochs, hp, lr, clip_eps,
+                                                     kl_max, c.update_epochs)
+        metrics |= self.episode_metrics(ts, last_ret)
         stats = ts.obs_stats.update(traj["raw_obs"].reshape((c.batch_size, -1))) if c.normalize_obs else ts.obs_stats
         return TrainState(params, opt_state, stats, env_state, key, ts.update + 1, ep_ret, last_ret), metrics
 
