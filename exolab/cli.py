@@ -202,7 +202,8 @@ def cmd_rl(args: argparse.Namespace) -> int:
     from exolab import rl
 
     overrides = {k: v for k, v in (("total_timesteps", args.steps), ("num_envs", args.envs),
-                                   ("seed", args.seed), ("fes_arm", args.fes_arm)) if v is not None}
+                                   ("seed", args.seed), ("fes_arm", args.fes_arm), ("algo", args.algo))
+                 if v is not None}
     try:
         cfg = rl.config_for(args.env, **overrides)
         cfg.ppo.validate()
@@ -274,14 +275,15 @@ def build_parser() -> argparse.ArgumentParser:
     sc.set_defaults(fn=cmd_scenarios)
     r = sub.add_parser(
         "rl",
-        help="train PPO on an environment and evaluate it the way its study did",
-        description="Train PPO (one jitted program per chunk of iterations, a progress bar over environment "
+        help="train PPO or Q-PPO on an environment and evaluate it the way its study did",
+        description="Train PPO or Q-PPO (one jitted program per chunk of iterations, a progress bar over environment "
         "steps, orbax checkpoints: a rerun resumes) on --env and evaluate: greedy return (cartpole, mountaincar), "
         "the FES study's Table 1 and spasm test on the MJX arm (fes), success rate per target region "
         "(lap_reach). Writes results.json, summary.md, plots and the exported policy to --out.",
     )
     r.add_argument("--env", default="cartpole", choices=("cartpole", "mountaincar", "fes", "lap_reach"),
                    help="environment (default: %(default)s)")
+    r.add_argument("--algo", default="ppo", choices=("ppo", "qppo"), help="PPO (default) or the thesis's Q-PPO")
     r.add_argument("--steps", type=int, help="total environment steps (default: per environment, see exolab.rl)")
     r.add_argument("--envs", type=int, help="parallel environments (default: per environment)")
     r.add_argument("--fes-arm", choices=("model", "mjx"),

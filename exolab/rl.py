@@ -18,9 +18,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from learners import export
+from learners import export, qppo
 from learners.checkpoint import Checkpointer
 from learners.ppo import PPOConfig, make_inference_fn, make_train
+from learners.qppo import QPPOConfig
 from learners.rl_eval import episode_returns
 from tasks.rl import make
 from tasks.rl.fes_reach import TEST_TARGETS_DEG, FesReach, rollout, table1_metrics
@@ -46,6 +47,7 @@ class RLRun:
     ppo: PPOConfig = DEFAULTS["cartpole"]
     fes_arm: str = "model"  # FES training arm: "model" (the study's learned arm) or "mjx"
     seed: int = 0
+    algo: str = "ppo"  # or "qppo"
 
 
 def config_for(env: str, **overrides) -> RLRun:
@@ -53,11 +55,15 @@ def config_for(env: str, **overrides) -> RLRun:
     if env not in DEFAULTS:
         raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENV_CHOICES)}")
     ppo_fields = {f.name for f in dataclasses.fields(PPOConfig)}
-    bad = set(overrides) - ppo_fields - {"fes_arm", "seed"}
+    bad = set(overrides) - ppo_fields - {"fes_arm", "seed", "algo"}
     if bad:
         raise ValueError(f"unknown option(s) {sorted(bad)}")
-    ppo = dataclasses.replace(DEFAULTS[env], **{k: v for k, v in overrides.items() if k in ppo_fields})
     rest = {k: v for k, v in overrides.items() if k not in ppo_fields}
+    if rest.get("algo", "ppo") not in ("ppo", "qppo"):
+        raise ValueError(f"algo must be 'ppo' or 'qppo', got {rest['algo']!r}")
+    # Q-PPO on the laparoscope starts from the thesis's Table V
+    base = QPPOConfig().ppo if (env, rest.get("algo")) == ("lap_reach", "qppo") else DEFAULTS[env]
+    ppo = dataclasses.replace(base, **{k: v for k, v in overrides.items() if k in ppo_fields})
     if rest.get("fes_arm", "model") not in ("model", "mjx"):
         raise ValueError(f"fes_arm must be 'model' or 'mjx', got {rest['fes_arm']!r}")
     return RLRun(env=env, ppo=ppo, **rest)
@@ -146,21 +152,26 @@ def run(cfg: RLRun, out, log: Callable[[str], None] = print, progress_factory=No
     out.mkdir(parents=True, exist_ok=True)
     key = jax.random.PRNGKey(cfg.seed)
     train_env, eval_env, report = build_env(cfg, log)
-    ppo = make_train(cfg.ppo, train_env)
-    description = {"env": cfg.env, "fes_arm": cfg.fes_arm, "seed": cfg.seed,
+    if cfg.algo == "qppo":
+        learner = qppo.make_train(dataclasses.replace(QPPOConfig(), ppo=cfg.ppo), train_env)
+        ppo = learner.ppo
+    else:
+        learner = ppo = make_train(cfg.ppo, train_env)
+    description = {"env": cfg.env, "algo": cfg.algo, "fes_arm": cfg.fes_arm, "seed": cfg.seed,
                    "ppo": export.jsonable(dataclasses.asdict(cfg.ppo))}
     ck = Checkpointer(out / "checkpoints", every=max(1, cfg.ppo.num_updates // 10))
     bar = progress_factory(cfg.ppo.num_updates * cfg.ppo.batch_size) if progress_factory else None
     t0 = time.perf_counter()
-    ts, history = ppo.run(key, chunk=max(1, cfg.ppo.num_updates // 50), checkpointer=ck, description=description,
-                          progress_fn=bar.update if bar else None)
+    ts, history = learner.run(key, chunk=max(1, cfg.ppo.num_updates // 50), checkpointer=ck,
+                              description=description, progress_fn=bar.update if bar else None)
+    ts = ts.base if cfg.algo == "qppo" else ts
     train_s = time.perf_counter() - t0
     if bar:
         bar.close()
     ck.close()
     policy = make_inference_fn(ppo)(ts.params, ts.obs_stats)
     log("evaluating ...")
-    results = {"env": cfg.env, "description": description, "train_wall_s": train_s,
+    results = {"env": cfg.env, "algo": cfg.algo, "description": description, "train_wall_s": train_s,
                "env_steps": cfg.ppo.num_updates * cfg.ppo.batch_size, **report,
                "evaluation": evaluate(cfg, eval_env, policy, jax.random.PRNGKey(cfg.seed + 1)),
                "history": history}
@@ -180,7 +191,8 @@ def run(cfg: RLRun, out, log: Callable[[str], None] = print, progress_factory=No
 
 def format_summary(r: dict) -> str:
     ev = r["evaluation"]
-    lines = [f"# PPO on {r['env']}: {r['env_steps']:,} env-steps in {r['train_wall_s']:.0f} s", ""]
+    algo = {"ppo": "PPO", "qppo": "Q-PPO"}[r["algo"]]
+    lines = [f"# {algo} on {r['env']}: {r['env_steps']:,} env-steps in {r['train_wall_s']:.0f} s", ""]
     if "greedy_return_mean" in ev:
         lines.append(f"greedy return over 10 episodes: {ev['greedy_return_mean']:.1f} ± {ev['greedy_return_sd']:.1f}")
     elif "success_rate" in ev:

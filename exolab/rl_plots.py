@@ -17,7 +17,7 @@ def plot_results(r: dict, out: pathlib.Path) -> list[pathlib.Path]:
     h = r["history"]
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot([x["env_steps"] for x in h], [x["episode_return"] for x in h])
-    ax.set(xlabel="environment steps", ylabel="training episode return", title=f"PPO on {r['env']}")
+    ax.set(xlabel="environment steps", ylabel="training episode return", title=f"{r['algo']} on {r['env']}")
     ax.grid(alpha=0.3)
     paths.append(_save(fig, out / "learning_curve.png"))
     ev = r["evaluation"]

@@ -286,30 +286,39 @@ class PPO:
         """The whole training: (final TrainState, metrics stacked over `num_updates`)."""
         return self.iterate(self.init(key), self.config.num_updates, hp)
 
-    def run(self, key: jax.Array, *, chunk: int = 10, progress_fn: Callable[[int, dict], None] | None = None,
-            checkpointer=None, description: dict | None = None) -> tuple[TrainState, list[dict]]:
-        """Host loop: jitted chunks of `chunk` iterations, `progress_fn(env_steps, metrics)` after each,
-        a checkpoint every `checkpointer.every` iterations; resumes from the newest checkpoint found."""
-        import numpy as np
+    def run(self, key: jax.Array, **kwargs) -> tuple[TrainState, list[dict]]:
+        """The host loop `run_loop` on this learner."""
+        return run_loop(self, key, **kwargs)
 
-        description = description or {}
-        ts, history = self._init_jit(key), []
-        if checkpointer is not None and checkpointer.latest() is not None:
-            _, ts, history, saved = checkpointer.restore(ts)
-            if saved != description:
-                raise ValueError(f"checkpoint in {checkpointer.directory} was made by {saved}, not {description}; "
-                                 "use another directory or delete it")
-        total = self.config.num_updates
-        while int(ts.update) < total:
-            n = min(chunk, total - int(ts.update))
-            ts, m = self._iterate_jit(ts, n)
-            rec = {k: float(np.asarray(v)[-1]) for k, v in m.items()}
-            history.append(rec)
-            if checkpointer is not None and (checkpointer.due(int(ts.update)) or int(ts.update) == total):
-                checkpointer.save(int(ts.update), ts, history, description)
-            if progress_fn is not None:
-                progress_fn(int(rec["env_steps"]), rec)
-        return ts, history
+    num_updates = property(lambda self: self.config.num_updates)
+    updates_done = staticmethod(lambda ts: int(ts.update))
+
+
+def run_loop(learner, key: jax.Array, *, chunk: int = 10, progress_fn: Callable[[int, dict], None] | None = None,
+             checkpointer=None, description: dict | None = None):
+    """Host loop of a PPO-family learner: jitted chunks of `chunk` iterations, `progress_fn(env_steps, metrics)`
+    after each, a checkpoint every `checkpointer.every` iterations; resumes from the newest checkpoint found.
+    Returns (state, history of per-chunk metrics)."""
+    import numpy as np
+
+    description = description or {}
+    ts, history = learner._init_jit(key), []
+    if checkpointer is not None and checkpointer.latest() is not None:
+        _, ts, history, saved = checkpointer.restore(ts)
+        if saved != description:
+            raise ValueError(f"checkpoint in {checkpointer.directory} was made by {saved}, not {description}; "
+                             "use another directory or delete it")
+    total = learner.num_updates
+    while learner.updates_done(ts) < total:
+        ts, m = learner._iterate_jit(ts, min(chunk, total - learner.updates_done(ts)))
+        rec = {k: float(np.asarray(v)[-1]) for k, v in m.items()}
+        history.append(rec)
+        done = learner.updates_done(ts)
+        if checkpointer is not None and (checkpointer.due(done) or done == total):
+            checkpointer.save(done, ts, history, description)
+        if progress_fn is not None:
+            progress_fn(int(rec["env_steps"]), rec)
+    return ts, history
 
 
 def make_train(config: PPOConfig, env) -> PPO:
