@@ -176,7 +176,7 @@ def run(cfg: RLRun, out, log: Callable[[str], None] = print, progress_factory=No
                "evaluation": evaluate(cfg, eval_env, policy, jax.random.PRNGKey(cfg.seed + 1)),
                "history": history}
     obs = np.zeros((eval_env.observation_size,), np.float32)
-    export.save(out / "policy", jax.vmap(policy), obs,
+    export.save(out / "policy", policy, obs,
                 {"env": cfg.env, "observation_size": eval_env.observation_size,
                  "action": "index" if ppo.discrete else "[-1, 1] per dimension", "network": description})
     from exolab.rl_plots import plot_results
