@@ -279,9 +279,10 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train PPO or Q-PPO (one jitted program per chunk of iterations, a progress bar over environment "
         "steps, orbax checkpoints: a rerun resumes) on --env and evaluate: greedy return (cartpole, mountaincar), "
         "the FES study's Table 1 and spasm test on the MJX arm (fes), success rate per target region "
-        "(lap_reach). Writes results.json, summary.md, plots and the exported policy to --out.",
+        "(lap_reach), success and collisions (car_nav). Writes results.json, summary.md, plots and the exported "
+        "policy to --out.",
     )
-    r.add_argument("--env", default="cartpole", choices=("cartpole", "mountaincar", "fes", "lap_reach"),
+    r.add_argument("--env", default="cartpole", choices=("cartpole", "mountaincar", "fes", "lap_reach", "car_nav"),
                    help="environment (default: %(default)s)")
     r.add_argument("--algo", default="ppo", choices=("ppo", "qppo"), help="PPO (default) or the thesis's Q-PPO")
     r.add_argument("--steps", type=int, help="total environment steps (default: per environment, see exolab.rl)")

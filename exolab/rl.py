@@ -27,7 +27,7 @@ from tasks.rl import make
 from tasks.rl.fes_reach import TEST_TARGETS_DEG, FesReach, rollout, table1_metrics
 from tasks.rl.lap_reach import REGIONS, LapReach
 
-ENV_CHOICES = ("cartpole", "mountaincar", "fes", "lap_reach")
+ENV_CHOICES = ("cartpole", "mountaincar", "fes", "lap_reach", "car_nav")
 
 DEFAULTS: dict[str, PPOConfig] = {
     "cartpole": PPOConfig(num_envs=4, num_steps=128, total_timesteps=300_000),
@@ -38,6 +38,9 @@ DEFAULTS: dict[str, PPOConfig] = {
     "lap_reach": PPOConfig(num_envs=256, num_steps=128, total_timesteps=5_000_000, lr=3e-4, ent_coef=0.0,
                            update_epochs=4, num_minibatches=8, clip_value=False, reward_scale=0.05,
                            gamma=0.99, actor_hidden=(256, 256), critic_hidden=(256, 256)),
+    "car_nav": PPOConfig(num_envs=256, num_steps=64, total_timesteps=5_000_000, lr=3e-4, ent_coef=0.0,
+                         num_minibatches=8, clip_value=False, reward_scale=0.1, actor_hidden=(256, 256),
+                         critic_hidden=(256, 256)),
 }
 
 
@@ -77,6 +80,9 @@ def build_env(run: RLRun, log: Callable[[str], None]):
     if run.env == "lap_reach":
         env = LapReach()
         return env, env, {}
+    if run.env == "car_nav":
+        env = make("car_nav")
+        return env, env, {}
     real = FesReach(init_noise_deg=2.0)
     if run.fes_arm == "mjx":
         return FesReach(), real, {"training_arm": "mjx fes_elbow"}
@@ -103,6 +109,22 @@ def evaluate(run: RLRun, env, policy, key) -> dict:
         rets, lens = jax.jit(lambda k: episode_returns(env, policy, k, env.max_steps))(jax.random.split(key, 10))
         return {"greedy_return_mean": float(rets.mean()), "greedy_return_sd": float(rets.std()),
                 "returns": np.asarray(rets).tolist()}
+    if run.env == "car_nav":
+        def drive(k):
+            def body(s, _):
+                s = env.step(s, policy(s.obs))
+                return s, (s.info["reached"], s.info["collisions"])
+
+            _, (reached, coll) = jax.lax.scan(body, env.reset(k), None, length=env.episode_steps)
+            first = jnp.argmax(reached > 0)
+            ok = reached.max() > 0
+            return ok, jnp.where(ok, coll[first], coll[-1]), jnp.where(ok, first + 1, env.episode_steps)
+
+        ok, coll, steps = (np.asarray(x) for x in jax.jit(jax.vmap(drive))(jax.random.split(key, 20)))
+        return {"success_rate": float(ok.mean()), "episodes": 20,
+                "collision_steps_per_episode": float(coll.mean()),
+                "episodes_without_collision": int(np.sum(coll == 0)),
+                "mean_steps_to_reach": float(steps[ok].mean()) if ok.any() else None}
     if run.env == "lap_reach":
         def trial(k, region):
             s = env.reset_in_region(k, region)
@@ -195,6 +217,10 @@ def format_summary(r: dict) -> str:
     lines = [f"# {algo} on {r['env']}: {r['env_steps']:,} env-steps in {r['train_wall_s']:.0f} s", ""]
     if "greedy_return_mean" in ev:
         lines.append(f"greedy return over 10 episodes: {ev['greedy_return_mean']:.1f} ± {ev['greedy_return_sd']:.1f}")
+    elif "collision_steps_per_episode" in ev:
+        lines.append(f"{ev['success_rate']:.0%} of 20 episodes reached the target; "
+                     f"{ev['episodes_without_collision']} without a collision; "
+                     f"{ev['collision_steps_per_episode']:.1f} steps in contact per episode")
     elif "success_rate" in ev:
         lines += ["| region | successes / 10 | mean steps to reach |", "|---|---|---|"]
         lines += [f"| {k} | {v['successes']} | {v['mean_steps_to_reach'] or '—'} |"

@@ -41,7 +41,7 @@ def plot_results(r: dict, out: pathlib.Path) -> list[pathlib.Path]:
         for a in axes:
             a.grid(alpha=0.3)
         paths.append(_save(fig, out / "fes_reach.png"))
-    if "success_rate" in ev:
+    if "success_rate" in ev and "collision_steps_per_episode" not in ev:
         regions = [k for k, v in ev.items() if isinstance(v, dict)]
         fig, ax = plt.subplots(figsize=(6, 3.5))
         ax.bar(regions, [ev[k]["successes"] for k in regions])

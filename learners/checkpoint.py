@@ -10,7 +10,19 @@ from __future__ import annotations
 import pathlib
 from typing import Any
 
+import jax
 import orbax.checkpoint as ocp
+
+
+def _sized(tree) -> dict:
+    """The non-empty leaves of `tree` by position (orbax cannot save zero-size arrays, e.g. MJX's `act`)."""
+    return {str(i): x for i, x in enumerate(jax.tree.leaves(tree)) if getattr(x, "size", 1) > 0}
+
+
+def _unsized(saved: dict, like):
+    """Rebuild `like`'s structure from `_sized` leaves, taking its zero-size leaves as they are."""
+    leaves, treedef = jax.tree.flatten(like)
+    return jax.tree.unflatten(treedef, [saved.get(str(i), x) for i, x in enumerate(leaves)])
 
 
 class Checkpointer:
@@ -36,7 +48,7 @@ class Checkpointer:
 
     def save(self, epoch: int, state, history: list[dict], description: dict) -> None:
         self._mngr.save(epoch, args=ocp.args.Composite(
-            state=ocp.args.StandardSave(state), history=ocp.args.JsonSave({"records": history}),
+            state=ocp.args.StandardSave(_sized(state)), history=ocp.args.JsonSave({"records": history}),
             description=ocp.args.JsonSave(description)))
         self._mngr.wait_until_finished()
 
@@ -46,9 +58,9 @@ class Checkpointer:
         if epoch is None:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
         r = self._mngr.restore(epoch, args=ocp.args.Composite(
-            state=ocp.args.StandardRestore(like), history=ocp.args.JsonRestore(),
+            state=ocp.args.StandardRestore(_sized(like)), history=ocp.args.JsonRestore(),
             description=ocp.args.JsonRestore()))
-        return epoch, r["state"], r["history"]["records"], r["description"]
+        return epoch, _unsized(r["state"], like), r["history"]["records"], r["description"]
 
     def close(self) -> None:
         self._mngr.close()

@@ -79,7 +79,7 @@ class RunningStats:
 
     @classmethod
     def create(cls, size: int) -> RunningStats:
-        return cls(jnp.zeros(size), jnp.ones(size), jnp.asarray(1e-4))
+        return cls(jnp.zeros(size), jnp.ones(size), jnp.asarray(1e-4, jnp.float32))
 
     def update(self, x: jax.Array) -> RunningStats:
         """Fold a batch x (B, O) in."""
@@ -175,7 +175,7 @@ class PPO:
         obs0 = jnp.zeros((self.env.observation_size,))
         params = {"actor": self.actor.init(k_actor, obs0), "critic": self.critic.init(k_critic, obs0)}
         env_state = jax.vmap(self.env.reset)(jax.random.split(k_env, c.num_envs))
-        nan = jnp.full((c.num_envs,), jnp.nan)
+        nan = jnp.full((c.num_envs,), jnp.nan, jnp.float32)
         return TrainState(params, self._tx.init(params), RunningStats.create(self.env.observation_size), env_state,
                           key, jnp.zeros((), jnp.int32), jnp.zeros(c.num_envs), nan)
 

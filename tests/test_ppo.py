@@ -95,6 +95,7 @@ def test_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
     env = make("cartpole")
     ppo = make_train(PPOConfig(num_envs=4, num_steps=16, total_timesteps=64 * 6), env)
     ref, _ = ppo.run(jax.random.PRNGKey(3), chunk=2)
+    assert ppo._iterate_jit._cache_size() == 1  # no retrace between chunks (weak types, shardings)
 
     class Killed(Exception):
         pass

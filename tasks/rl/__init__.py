@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-ENVS = ("cartpole", "mountaincar", "fes_reach", "fes_reach_model", "lap_reach")
+ENVS = ("cartpole", "mountaincar", "fes_reach", "fes_reach_model", "lap_reach", "car_nav")
 
 
 def make(name: str, **kwargs: Any):
@@ -28,4 +28,8 @@ def make(name: str, **kwargs: Any):
         from tasks.rl.lap_reach import LapReach
 
         return LapReach(**kwargs)
+    if name == "car_nav":
+        from tasks.rl.car_nav import CarNav
+
+        return CarNav(**kwargs)
     raise ValueError(f"unknown environment {name!r}; choose one of {', '.join(ENVS)}")
