@@ -89,6 +89,7 @@ class MAML:
     loss: Callable
     inner_opt: optax.GradientTransformation
     outer_opt: optax.GradientTransformation
+    episode_sharding: Any = None  # a jax Sharding of the episode's task axis (see learners.sharding)
 
     def init(self, params) -> MetaState:
         return MetaState(params, self.outer_opt.init(params), jnp.zeros((), jnp.int32))
@@ -134,6 +135,8 @@ class MAML:
         c = self.config
         episode = sample_episode(key, ts, train_tasks, c.n_way, c.k_shot, c.windows_per_shot, train_shots)
         episode = episode if norm is None else normalise_episode(episode, *norm)
+        if self.episode_sharding is not None:  # the task axis spread over devices (learners.sharding)
+            episode = jax.lax.with_sharding_constraint(episode, self.episode_sharding)
         grads, metrics = jax.grad(self.meta_loss, has_aux=True)(state.params, episode)
         updates, opt_state = self.outer_opt.update(grads, state.opt_state, state.params)
         metrics["outer/grad_norm"] = optax.tree.norm(grads)
