@@ -211,6 +211,10 @@ def run(cfg: RLRun, out, log: Callable[[str], None] = print, progress_factory=No
     return results
 
 
+def _steps(x) -> str:
+    return "—" if x is None else f"{x:.1f}"
+
+
 def format_summary(r: dict) -> str:
     ev = r["evaluation"]
     algo = {"ppo": "PPO", "qppo": "Q-PPO"}[r["algo"]]
@@ -223,7 +227,7 @@ def format_summary(r: dict) -> str:
                      f"{ev['collision_steps_per_episode']:.1f} steps in contact per episode")
     elif "success_rate" in ev:
         lines += ["| region | successes / 10 | mean steps to reach |", "|---|---|---|"]
-        lines += [f"| {k} | {v['successes']} | {v['mean_steps_to_reach'] or '—'} |"
+        lines += [f"| {k} | {v['successes']} | {_steps(v['mean_steps_to_reach'])} |"
                   for k, v in ev.items() if isinstance(v, dict)]
         lines.append(f"\nsuccess rate {ev['success_rate']:.0%} (the thesis: 2–3 in 10)")
     else:
