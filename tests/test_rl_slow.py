@@ -1,0 +1,60 @@
+"""Slow: training improves return on every environment (run on purpose: `pytest -m slow tests/test_rl_slow.py`)."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from exolab.rl import DEFAULTS
+from learners.ppo import make_inference_fn, make_train
+from learners.qppo import QPPOConfig
+from learners.qppo import make_train as make_qppo
+from learners.rl_eval import episode_returns
+from tasks.rl import make
+from tasks.rl.fes_arm_model import FitConfig, fit_arm_model
+
+pytestmark = pytest.mark.slow
+
+BUDGET = {"mountaincar": 1_000_000, "fes_reach": 300_000, "fes_reach_model": 300_000, "lap_reach": 2_000_000,
+          "car_nav": 2_000_000, "cartpole": 100_000}
+CONFIG = {"mountaincar": "mountaincar", "fes_reach": "fes", "fes_reach_model": "fes", "lap_reach": "lap_reach",
+          "car_nav": "car_nav", "cartpole": "cartpole"}
+
+
+def _env(name):
+    if name == "fes_reach_model":
+        return make(name, arm_model=fit_arm_model(jax.random.PRNGKey(0), FitConfig(duration_s=600.0))[0])
+    return make(name)
+
+
+def _returns(metrics):
+    r = np.asarray(metrics["episode_return"])
+    r = r[np.isfinite(r)]
+    n = max(1, len(r) // 10)
+    return r[:n].mean(), r[-n:].mean()
+
+
+@pytest.mark.parametrize("name", ["mountaincar", "fes_reach", "fes_reach_model", "lap_reach", "car_nav"])
+def test_ppo_improves_return(name):
+    cfg = dataclasses.replace(DEFAULTS[CONFIG[name]], total_timesteps=BUDGET[name])
+    env = _env(name)
+    ppo = make_train(cfg, env)
+    ts, m = jax.jit(ppo.train)(jax.random.PRNGKey(0))
+    if name == "mountaincar":  # the stochastic training policy rarely reaches the flag; the greedy one must
+        policy = make_inference_fn(ppo)(ts.params, ts.obs_stats)
+        rets, _ = jax.jit(lambda k: episode_returns(env, policy, k, env.max_steps))(
+            jax.random.split(jax.random.PRNGKey(1), 10))
+        assert float(rets.max()) > -200.0, rets
+        return
+    first, last = _returns(m)
+    assert last > first + 0.1 * abs(first), (first, last)
+
+
+@pytest.mark.parametrize("name", ["cartpole", "fes_reach_model"])
+def test_qppo_improves_return(name):
+    base = dataclasses.replace(DEFAULTS[CONFIG[name]], total_timesteps=BUDGET[name])
+    _, m = jax.jit(make_qppo(QPPOConfig(ppo=base, buffer_size=20_000, batch=128), _env(name)).train)(
+        jax.random.PRNGKey(0))
+    first, last = _returns(m)
+    assert last > first + 0.1 * abs(first), (first, last)
