@@ -113,9 +113,10 @@ class FesElbow(MjxRobot):
             ]
         ).astype(jnp.float32)
 
-    def reset_with(self, model: mjx.Model, rng: jax.Array) -> State:
+    def reset_with(self, model: mjx.Model, rng: jax.Array, phi0_rad=None) -> State:
+        """Relaxed arm at `init_angle_deg` (or `phi0_rad`), fresh muscles; `rng` is unused."""
         del rng
-        phi0 = np.deg2rad(self.config.init_angle_deg)
+        phi0 = np.deg2rad(self.config.init_angle_deg) if phi0_rad is None else phi0_rad
         data = self.make_data(model, jnp.array([phi0], jnp.float32))
         zero = jnp.zeros((), jnp.float32)
         info = {

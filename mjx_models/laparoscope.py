@@ -73,6 +73,10 @@ class Laparoscope(MjxRobot):
 
     def reset_with(self, model: mjx.Model, rng: jax.Array) -> State:
         q_target = jax.random.uniform(rng, (3,), minval=self._target_lo, maxval=self._target_hi)
+        return self.reset_to(model, q_target)
+
+    def reset_to(self, model: mjx.Model, q_target: jax.Array) -> State:
+        """Reset with the target at the tip position of joint configuration `q_target` (3,)."""
         target = tip_position(q_target, self.config.tip_offset_m)
         data = mjx.make_data(model)
         data = data.replace(

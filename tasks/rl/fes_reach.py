@@ -43,9 +43,7 @@ class FesReach(Env):
         phi0 = np.deg2rad(self.robot.config.init_angle_deg) + self.init_noise * jax.random.uniform(
             k_noise, minval=-1.0, maxval=1.0)
         if self.arm_model is None:
-            rs = self.robot.reset(rng)
-            data = self.robot.make_data(self.robot.mjx_model, jnp.reshape(phi0, (1,)))
-            rs = rs.replace(data=data, obs=rs.obs.at[0].set(phi0))
+            rs = self.robot.reset_with(self.robot.mjx_model, rng, phi0_rad=phi0)
             kin, pipeline = rs.obs[:3], rs
         else:
             kin = jnp.stack([phi0, 0.0, 0.0]).astype(jnp.float32)

@@ -12,9 +12,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
 
-from mjx_models.laparoscope import Laparoscope, tip_position
+from mjx_models.laparoscope import Laparoscope
 from tasks.rl.base import Env, State, count_step, episode_info
 
 REGIONS = ("roll- pitch-", "roll- pitch+", "roll+ pitch-", "roll+ pitch+")
@@ -31,13 +30,7 @@ class LapReach(Env):
         self._lo, self._hi = lo_hi[:, 0], lo_hi[:, 1]
 
     def _start(self, q_target: jax.Array) -> State:
-        m, c = self.robot.mjx_model, self.robot.config
-        target = tip_position(q_target, c.tip_offset_m)
-        data = mjx.make_data(m)
-        data = data.replace(qpos=jnp.asarray(c.init_qpos, jnp.float32), mocap_pos=data.mocap_pos.at[0].set(target))
-        data = mjx.forward(m, data)
-        rs = self.robot.reset(jax.random.PRNGKey(0))
-        rs = rs.replace(data=data, obs=self.robot._obs(data), info={"target_qpos": q_target})
+        rs = self.robot.reset_to(self.robot.mjx_model, q_target)
         d = jnp.linalg.norm(rs.obs[:3] - rs.obs[3:6])
         zero = jnp.zeros((), jnp.float32)
         info = {**episode_info(), "distance": d, "reached": zero}
