@@ -4,7 +4,7 @@ Both variants use the same network, episode and second-order meta-gradient. The 
 way most PyTorch MAML code does: for each task of the meta-batch, a jitted adapt-and-query-gradient call,
 gradients summed on the host side, then one outer update. Also prints each Table I configuration's
 epoch time (4 decoders × {5,8,10}-way × {1..4}-shot) and the sweep's projected wall time at 4000 epochs
-× `--seeds` (projection = measured compile + 4000 × measured epoch time, per configuration).
+× `--seeds` (projection = wall time compiling all configurations concurrently + Σ 4000 × measured epoch time).
 
     python benchmarks/maml_speed.py                       # this CPU, the small dataset
     python benchmarks/maml_speed.py --full --table1       # on a GPU: the study's dataset and the sweep
@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import argparse
 import time
+from concurrent.futures import ThreadPoolExecutor, wait
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
+from exolab.sweep import SHORT
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.networks.decoders import DECODERS, make_decoder
 from tasks import myo
@@ -37,7 +39,8 @@ def _time(f, *args, repeats: int):
     return compile_s, (time.perf_counter() - t) / repeats
 
 
-def vmapped_epoch_s(ts, decoder, cfg: MAMLConfig, seeds: int, repeats: int):
+def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int):
+    """(jitted epoch over `seeds` restarts, its arguments)."""
     dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
     maml = make_maml(cfg, decoder_predict(dec))
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
@@ -45,7 +48,56 @@ def vmapped_epoch_s(ts, decoder, cfg: MAMLConfig, seeds: int, repeats: int):
     state = jax.vmap(maml.init)(p0)
     tasks, shots = jnp.arange(ts.n_tasks), jnp.arange(ts.n_shots)
     step = jax.jit(jax.vmap(maml.outer_step, in_axes=(0, None, None, None, 0)))
-    return _time(lambda s: step(s, ts, tasks, shots, keys)[0], state, repeats=repeats)
+    return step, (state, ts, tasks, shots, keys)
+
+
+def vmapped_epoch_s(ts, decoder, cfg: MAMLConfig, seeds: int, repeats: int):
+    step, args = _vmapped_epoch(ts, decoder, cfg, seeds)
+    return _time(lambda *a: step(*a)[0], *args, repeats=repeats)
+
+
+def _compile(ts, decoder, cfg: MAMLConfig, seeds: int):
+    """(ahead-of-time compiled epoch, its arguments, compile seconds); runs in a worker thread."""
+    step, args = _vmapped_epoch(ts, decoder, cfg, seeds)
+    t = time.perf_counter()
+    compiled = step.lower(*args).compile()
+    return compiled, args, time.perf_counter() - t
+
+
+def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, workers: int) -> None:
+    """Print each Table I configuration's compile and epoch time and the sweep's projected wall time.
+
+    Configurations compile concurrently in `workers` threads (XLA compiles outside the GIL), then each
+    compiled epoch is timed alone on the device. Projection = compile wall time + Σ 4000 × epoch time.
+    """
+    grid = [(d, n, k) for d in decoders for n in (5, 8, 10) for k in (1, 2, 3, 4)]
+    t = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(_compile, ts, d, MAMLConfig(n_way=n, k_shot=k, windows_per_shot=windows), seeds)
+                   for d, n, k in grid]
+        wait(futures)
+    compile_wall = time.perf_counter() - t
+    print(f"\ncompiled {len(grid)} configurations in {compile_wall:.0f} s wall ({workers} threads)\n\n"
+          f"| decoder | N | K | compile s (concurrent) | epoch ms ({seeds} seeds) | 4000 epochs s |\n"
+          "|---|---|---|---|---|---|", flush=True)
+    run_s = 0.0
+    for (d, n, k), fut in zip(grid, futures, strict=True):
+        try:
+            compiled, args, c = fut.result()
+            jax.block_until_ready(compiled(*args)[0])
+            t = time.perf_counter()
+            for _ in range(repeats):
+                out = compiled(*args)[0]
+            jax.block_until_ready(out)
+            e = (time.perf_counter() - t) / repeats
+        except (jax.errors.JaxRuntimeError, ValueError) as err:
+            print(f"| {d} | {n} | {k} | N/A | N/A | {str(err).splitlines()[0]} |", flush=True)
+            continue
+        run_s += 4000 * e
+        print(f"| {d} | {n} | {k} | {c:.1f} | {e * 1e3:.1f} | {4000 * e:.0f} |", flush=True)
+    print(f"\nprojected sweep time of these {len(grid)} configurations × 4000 epochs × {seeds} seeds: "
+          f"{(compile_wall + run_s) / 3600:.2f} h ({compile_wall:.0f} s compiling, {run_s:.0f} s running)",
+          flush=True)
 
 
 def loop_epoch_s(ts, decoder, cfg: MAMLConfig, repeats: int):
@@ -83,6 +135,7 @@ def main() -> None:
     p.add_argument("--windows", type=int, default=16, help="windows per repetition")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--decoders", default=",".join(DECODERS), help="decoders timed by --table1")
+    p.add_argument("--compile-workers", type=int, default=8, help="threads compiling --table1 configurations")
     p.add_argument("--skip-base", action="store_true", help="only the --table1 timings")
     a = p.parse_args()
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}", flush=True)
@@ -102,23 +155,8 @@ def main() -> None:
         print(f"| {n_way} tasks | vmapped, {a.seeds} seeds | {c_s:.1f} | {e_s * 1e3:.0f} | "
               f"{a.seeds * e_l / e_s:.1f} (per seed) |", flush=True)
     if a.table1:
-        total = 0.0
-        print(f"\n| decoder | N | K | compile s | epoch ms ({a.seeds} seeds) | projected 4000 epochs s |\n"
-              "|---|---|---|---|---|---|")
-        for dec in a.decoders.split(","):
-            for n in (5, 8, 10):
-                for k in (1, 2, 3, 4):
-                    cfg = MAMLConfig(n_way=n, k_shot=k, windows_per_shot=a.windows)
-                    try:
-                        c, e = vmapped_epoch_s(ts, dec, cfg, a.seeds, a.repeats)
-                    except jax.errors.JaxRuntimeError as err:
-                        print(f"| {dec} | {n} | {k} | N/A | N/A | {str(err).splitlines()[0][:80]} |", flush=True)
-                        continue
-                    total += c + 4000 * e
-                    print(f"| {dec} | {n} | {k} | {c:.1f} | {e * 1e3:.1f} | {c + 4000 * e:.0f} |", flush=True)
-        print(f"\nprojected sweep time of these {a.decoders} configurations × 4000 epochs × {a.seeds} seeds: "
-              f"{total / 3600:.2f} h", flush=True)
-
+        alias = {short: name for name, short in SHORT.items()}  # the sweep's names work here too
+        table1(ts, [alias.get(d, d) for d in a.decoders.split(",")], a.windows, a.seeds, a.repeats, a.compile_workers)
 
 if __name__ == "__main__":
     main()
