@@ -185,10 +185,10 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 class _StepBar:
     """tqdm bar over environment steps showing the latest training episode return."""
 
-    def __init__(self, total: int):
+    def __init__(self, total: int, desc: str = "ppo"):
         from tqdm import tqdm
 
-        self._bar = tqdm(total=total, desc="ppo", unit="step", unit_scale=True, file=sys.stderr, dynamic_ncols=True)
+        self._bar = tqdm(total=total, desc=desc, unit="step", unit_scale=True, file=sys.stderr, dynamic_ncols=True)
 
     def update(self, steps: int, record) -> None:
         self._bar.update(steps - self._bar.n)

@@ -182,7 +182,7 @@ def run(cfg: RLRun, out, log: Callable[[str], None] = print, progress_factory=No
     description = {"env": cfg.env, "algo": cfg.algo, "fes_arm": cfg.fes_arm, "seed": cfg.seed,
                    "ppo": export.jsonable(dataclasses.asdict(cfg.ppo))}
     ck = Checkpointer(out / "checkpoints", every=max(1, cfg.ppo.num_updates // 10))
-    bar = progress_factory(cfg.ppo.num_updates * cfg.ppo.batch_size) if progress_factory else None
+    bar = progress_factory(cfg.ppo.num_updates * cfg.ppo.batch_size, cfg.algo) if progress_factory else None
     t0 = time.perf_counter()
     ts, history = learner.run(key, chunk=max(1, cfg.ppo.num_updates // 50), checkpointer=ck,
                               description=description, progress_fn=bar.update if bar else None)
