@@ -198,6 +198,35 @@ class _StepBar:
         self._bar.close()
 
 
+class _TuneBar:
+    """tqdm bar over optimiser steps showing the current loss."""
+
+    def __init__(self, name: str, total: int):
+        from tqdm import tqdm
+
+        self._bar = tqdm(total=total, desc=f"tune {name}", unit="step", file=sys.stderr, dynamic_ncols=True)
+
+    def update(self, steps: int, loss: float) -> None:
+        self._bar.update(steps - self._bar.n)
+        self._bar.set_postfix_str(f"loss {loss:.4f}")
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from exolab import tune
+
+    try:
+        kw = {k: v for k, v in (("steps", args.steps), ("lr", args.lr), ("tune_cycles", args.tune_cycles)) if v}
+        job = tune.TuneJob(robot=args.robot, **kw)
+        tune.run(job, pathlib.Path(args.out or f"runs/tune_{args.robot}"), progress_factory=_TuneBar)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def cmd_rl(args: argparse.Namespace) -> int:
     from exolab import rl
 
@@ -292,6 +321,23 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, help="PRNG seed (default: 0)")
     r.add_argument("--out", help="output folder (default: runs/rl_<env>)")
     r.set_defaults(fn=cmd_rl)
+    t = sub.add_parser(
+        "tune",
+        help="tune controller parameters by gradient descent through the MJX simulator",
+        description="Gradient-based controller tuning through the simulator (forward-mode gradients of whole "
+        "rollouts, vmapped over conditions, a stability guard that rejects diverging steps). elbow1: admittance "
+        "M, D and the inverse-dynamics feed-forward gain for transparency, per payload and as functions of the "
+        "payload mass, then the document's test (control off / hand-tuned / tuned × 0 / 1.1 kg, 10 "
+        "flexion-extensions). exo3: PD gains per joint across simulated users for the study's step-response "
+        "criteria (≤ 5 %% overshoot, ≤ 300 ms settling) against Kp = 32, Kd = 4.5. Writes results.json, "
+        "summary.md, loss_history.png and a before/after plot to --out.",
+    )
+    t.add_argument("--robot", default="elbow1", choices=("elbow1", "exo3"), help="robot (default: %(default)s)")
+    t.add_argument("--steps", type=int, help="optimiser steps per tuning (default: 60)")
+    t.add_argument("--lr", type=float, help="Adam learning rate (default: 0.1)")
+    t.add_argument("--tune-cycles", type=int, help="elbow1: flexion-extensions per tuning rollout (default: 2)")
+    t.add_argument("--out", help="output folder (default: runs/tune_<robot>)")
+    t.set_defaults(fn=cmd_tune)
     s = sub.add_parser(
         "simulate",
         help="simulate every robot with a scripted controller, print a summary table, write plots",

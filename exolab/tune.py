@@ -1,0 +1,246 @@
+"""`exolab tune`: gradient-based controller tuning through the MJX simulator, as a batch job.
+
+elbow1 — the admittance filter (M, D) and the feed-forward gain of the inverse-dynamics torque, tuned for
+transparency (`tasks.transparency`) per payload and as functions of the payload mass, then the document's
+test (control off / hand-tuned / tuned × 0 / 1.1 kg, 10 flexion-extensions) on the full protocol.
+
+exo3 — the PD gains Kp, Kd per joint, shared by the simulated users, tuned for the study's step-response
+criteria (`tasks.step_response`), compared with the study's Kp = 32, Kd = 4.5.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from learners.export import atomic_write, jsonable
+from learners.tune import TuneConfig, TuneResult, tune
+from mjx_models import elbow1 as E
+from mjx_models import exo3 as X
+from mjx_models.registry import load
+from tasks import step_response as S
+from tasks import transparency as T
+
+ROBOTS = ("elbow1", "exo3")
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneJob:
+    robot: str = "elbow1"
+    steps: int = 60  # optimiser steps per tuning
+    lr: float = 0.1
+    tune_cycles: int = 2  # elbow1: flexion-extensions per tuning rollout (evaluation uses the protocol's 10)
+    eval_cycles: int = 10
+    payloads_kg: tuple[float, ...] = (0.0, 1.1)  # the study's test conditions
+    function_payloads_kg: tuple[float, ...] = (0.0, 0.55, 1.1)  # tuning M(m_p), D(m_p)
+    users: tuple[tuple[float, float], ...] = ((155.0, 50.0), (165.0, 60.0), (172.0, 70.0), (180.0, 82.0),
+                                             (190.0, 95.0))  # exo3: (height cm, mass kg)
+
+    def __post_init__(self):
+        if self.robot not in ROBOTS:
+            raise ValueError(f"robot must be one of {ROBOTS}, got {self.robot!r}")
+
+
+def _inv_softplus(y: float) -> float:
+    return float(np.log(np.expm1(y)))
+
+
+# -- elbow1 -------------------------------------------------------------------------------------------
+def hand_tuned(payload_kg) -> tuple[E.AdmittanceParams, jax.Array]:
+    """The document's M = 0.1 + 0.09·m_p, D = 0.01, with the inverse-dynamics torque fed forward (gain 1)."""
+    return E.default_admittance(payload_kg), jnp.ones_like(jnp.asarray(payload_kg, jnp.float32))
+
+
+def per_payload_params(raw) -> tuple[E.AdmittanceParams, jax.Array]:
+    return E.AdmittanceParams(M=jax.nn.softplus(raw["M"]), D=jax.nn.softplus(raw["D"])), raw["ff"]
+
+
+def function_params(raw, payload_kg) -> tuple[E.AdmittanceParams, jax.Array]:
+    """M(m) = softplus(M0 + M1·m), D(m) = softplus(D0 + D1·m), feed-forward gain ff."""
+    return (E.AdmittanceParams(M=jax.nn.softplus(raw["M0"] + raw["M1"] * payload_kg),
+                               D=jax.nn.softplus(raw["D0"] + raw["D1"] * payload_kg)), raw["ff"])
+
+
+def _elbow_objective(robot, proto: T.Protocol, param_fn):
+    def objective(raw, cond):
+        prm, ff = param_fn(raw, cond)
+        return T.objective(T.rollout(robot, prm, cond, proto, ff_gain=ff), proto)
+
+    return objective
+
+
+def tune_elbow(job: TuneJob, progress_factory=None) -> dict:
+    """Both tunings and the transparency test; returns the results dict (and the tuning histories)."""
+    robot = load("elbow1")
+    proto = T.Protocol(cycles=job.tune_cycles)
+    cfg = TuneConfig(steps=job.steps, lr=job.lr, chunk=max(1, min(10, job.steps)))
+    hand = {"M": _inv_softplus(0.1), "D": _inv_softplus(0.01), "ff": 1.0}
+    t0 = time.perf_counter()
+    per = tune(_elbow_objective(robot, proto, lambda r, c: per_payload_params(r)),
+               {k: jnp.float32(v) for k, v in hand.items()}, T.conditions(job.payloads_kg),
+               dataclasses.replace(cfg, per_condition=True), progress=_progress(progress_factory, "per payload", cfg))
+    t_per = time.perf_counter() - t0
+    # start from the hand-tuned line: M(0) = 0.1, M(1.1) = 0.199
+    raw_fn = {"M0": hand["M"], "M1": (_inv_softplus(0.199) - hand["M"]) / 1.1, "D0": hand["D"], "D1": 0.0, "ff": 1.0}
+    t0 = time.perf_counter()
+    fn = tune(_elbow_objective(robot, proto, lambda r, c: function_params(r, c["payload_kg"])),
+              {k: jnp.float32(v) for k, v in raw_fn.items()}, T.conditions(job.function_payloads_kg), cfg,
+              progress=_progress(progress_factory, "M(m_p), D(m_p)", cfg))
+    t_fn = time.perf_counter() - t0
+
+    evp = T.Protocol(cycles=job.eval_cycles)
+    payloads = jnp.asarray(job.payloads_kg, jnp.float32)
+
+    @jax.jit
+    def evaluate(prm, ff, on):
+        def one(m, M, D, k):
+            return T.rollout(robot, E.AdmittanceParams(M=M, D=D), {"payload_kg": m, "control_on": on}, evp,
+                             ff_gain=k)
+        return jax.vmap(one)(payloads, prm.M, prm.D, ff)
+
+    per_prm, per_ff = per_payload_params(per.params)
+    fn_prm, fn_ff = function_params(fn.params, payloads)
+    ones = jnp.ones_like(payloads)
+    variants = {
+        "control disabled": (*hand_tuned(payloads), 0.0),
+        "hand-tuned, no feed-forward": (hand_tuned(payloads)[0], 0.0 * ones, 1.0),
+        "hand-tuned (M = 0.1 + 0.09·m_p, D = 0.01)": (*hand_tuned(payloads), 1.0),
+        "tuned per payload": (per_prm, per_ff, 1.0),
+        "tuned M(m_p), D(m_p)": (fn_prm, fn_ff * ones, 1.0),
+    }
+    rows, traces = [], {}
+    for name, (prm, ff, on) in variants.items():
+        tr = jax.device_get(evaluate(prm, ff, on))
+        traces[name] = tr
+        rms = jax.vmap(T.transparency)(tr)
+        for i, m in enumerate(job.payloads_kg):
+            rows.append({"controller": name, "payload_kg": m, "rms_interaction_nm": float(rms[i]),
+                         "M": float(prm.M[i]), "D": float(prm.D[i]), "ff_gain": float(jnp.asarray(ff)[i]),
+                         "diverged": bool(T.diverged(jax.tree.map(lambda x, i=i: x[i], tr)))})
+    fn_raw = {k: float(v) for k, v in fn.params.items()}
+    return {"robot": "elbow1", "job": dataclasses.asdict(job), "rows": rows,
+            "tuning": {"per_payload": _history(per, t_per), "function": _history(fn, t_fn)},
+            "function_of_payload": fn_raw, "traces": traces, "dt": robot.dt,
+            "period_s": evp.period_s}
+
+
+# -- exo3 -----------------------------------------------------------------------------------------------
+def _gains(raw) -> X.PDGains:
+    """Kp = 32·e^r, Kd = 4.5·e^r per joint: positive, and the study's gains at r = 0."""
+    return X.PDGains(kp=32.0 * jnp.exp(raw["kp"]), kd=4.5 * jnp.exp(raw["kd"]))
+
+
+def tune_exo3(job: TuneJob, progress_factory=None) -> dict:
+    robot = load("exo3")
+    proto = S.Protocol()
+    users = {"height_cm": jnp.asarray([u[0] for u in job.users], jnp.float32),
+             "mass_kg": jnp.asarray([u[1] for u in job.users], jnp.float32)}
+
+    def objective(raw, cond):
+        q, q_ref = S.rollout(robot, _gains(raw), cond, proto)
+        return S.objective(q, q_ref, robot.dt, proto)
+
+    cfg = TuneConfig(steps=job.steps, lr=job.lr, chunk=max(1, min(10, job.steps)))
+    t0 = time.perf_counter()
+    res = tune(objective, {"kp": jnp.zeros(3), "kd": jnp.zeros(3)}, users, cfg,
+               progress=_progress(progress_factory, "Kp, Kd", cfg))
+    t_tune = time.perf_counter() - t0
+
+    @jax.jit
+    def responses(gains):
+        return jax.vmap(lambda c: S.rollout(robot, gains, c, proto))(users)
+
+    rows, curves = [], {}
+    for name, gains in (("study (Kp = 32, Kd = 4.5)", robot.default_gains()), ("tuned", _gains(res.params))):
+        q, q_ref = jax.device_get(responses(gains))
+        curves[name] = {"q": q, "q_ref": q_ref}
+        m = jax.vmap(lambda a, b: S.metrics(a, b, robot.dt, proto))(q, q_ref)
+        for i, (h, w) in enumerate(job.users):
+            for j, joint in enumerate(X.JOINTS):
+                rows.append({"gains": name, "height_cm": h, "mass_kg": w, "joint": joint,
+                             "kp": float(gains.kp[j]), "kd": float(gains.kd[j]),
+                             "overshoot_pct": float(m["overshoot_pct"][i, j]),
+                             "settling_s": float(m["settling_s"][i, j]), "meets": bool(m["meets"][i, j])})
+    return {"robot": "exo3", "job": dataclasses.asdict(job), "rows": rows,
+            "tuning": {"gains": _history(res, t_tune)}, "curves": curves, "dt": robot.dt,
+            "protocol": dataclasses.asdict(proto)}
+
+
+# -- shared -----------------------------------------------------------------------------------------------
+def _progress(factory, name: str, cfg: TuneConfig) -> Callable | None:
+    if factory is None:
+        return None
+    bar = factory(name, cfg.steps)
+
+    def update(done, loss):
+        bar.update(done, float(jnp.mean(loss)))
+        if done >= cfg.steps:
+            bar.close()
+
+    return update
+
+
+def _history(r: TuneResult, wall_s: float) -> dict:
+    loss = np.asarray(r.history["loss"])
+    return {"steps": int(loss.shape[-1]), "loss": loss.tolist(),
+            "accepted": np.asarray(r.history["accepted"]).tolist(), "initial_loss": np.asarray(r.initial_loss).tolist(),
+            "rejected_steps": np.asarray(r.rejected_steps).tolist(), "wall_s": wall_s}
+
+
+def format_summary(r: dict) -> str:
+    """Markdown: the results table and, for elbow1, the tuned controller's gain over the hand-tuned one."""
+    if r["robot"] == "elbow1":
+        lines = ["| controller | payload kg | RMS interaction torque N·m | M kg·m² | D N·m·s/rad | ff gain |",
+                 "|---|---|---|---|---|---|"]
+        for x in r["rows"]:
+            div = " (diverged)" if x["diverged"] else ""
+            prm = (f"{x['M']:.4f} | {x['D']:.4f} | {x['ff_gain']:.2f}" if x["controller"] != "control disabled"
+                   else "— | — | —")
+            lines.append(f"| {x['controller']} | {x['payload_kg']:.2f} | {x['rms_interaction_nm']:.3f}{div} | {prm} |")
+        by = {(x["controller"], x["payload_kg"]): x["rms_interaction_nm"] for x in r["rows"]}
+        hand = "hand-tuned (M = 0.1 + 0.09·m_p, D = 0.01)"
+        lines.append("")
+        for name in ("tuned per payload", "tuned M(m_p), D(m_p)"):
+            for m in r["job"]["payloads_kg"]:
+                gain = 100.0 * (1.0 - by[(name, m)] / by[(hand, m)])
+                lines.append(f"- {name}, {m:.2f} kg: RMS interaction torque {gain:.1f}% lower than hand-tuned")
+        f = r["function_of_payload"]
+        lines.append(f"- M(m_p) = softplus({f['M0']:.3f} + {f['M1']:.3f}·m_p), "
+                     f"D(m_p) = softplus({f['D0']:.3f} + {f['D1']:.3f}·m_p), ff gain {f['ff']:.3f}")
+    else:
+        lines = ["| gains | joint | Kp psi/rad | Kd psi·s/rad | overshoot % (mean, max) | settling s (mean, max) | "
+                 "users meeting ≤ 5 %, ≤ 0.3 s |", "|---|---|---|---|---|---|---|"]
+        for name in dict.fromkeys(x["gains"] for x in r["rows"]):
+            for joint in X.JOINTS:
+                xs = [x for x in r["rows"] if x["gains"] == name and x["joint"] == joint]
+                os_, st = [x["overshoot_pct"] for x in xs], [x["settling_s"] for x in xs]
+                lines.append(f"| {name} | {joint} | {xs[0]['kp']:.1f} | {xs[0]['kd']:.2f} | "
+                             f"{np.mean(os_):.1f}, {np.max(os_):.1f} | {np.mean(st):.3f}, {np.max(st):.3f} | "
+                             f"{sum(x['meets'] for x in xs)}/{len(xs)} |")
+    for name, h in r["tuning"].items():
+        lines.append(f"- tuning {name}: {h['steps']} steps in {h['wall_s']:.0f} s (compile included), "
+                     f"rejected (diverged) steps {h['rejected_steps']}")
+    return "\n".join(lines)
+
+
+def run(job: TuneJob, out: pathlib.Path, log: Callable[[str], None] = print, progress_factory=None) -> dict:
+    """Tune, evaluate, write results.json, summary.md and plots to `out`; returns the results."""
+    from exolab import tune_plots
+
+    out.mkdir(parents=True, exist_ok=True)
+    r = (tune_elbow if job.robot == "elbow1" else tune_exo3)(job, progress_factory)
+    summary = format_summary(r)
+    log(summary)
+    plots = tune_plots.plot_results(r, out)
+    atomic_write(out / "summary.md", (f"# exolab tune --robot {job.robot}\n\n" + summary + "\n").encode())
+    keep = {k: v for k, v in r.items() if k not in ("traces", "curves")}
+    atomic_write(out / "results.json", (json.dumps(jsonable(keep), indent=2) + "\n").encode())
+    log(f"wrote {out / 'results.json'}, {out / 'summary.md'}, {', '.join(str(p) for p in plots)}")
+    return r
