@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from learners import torque_predictor as TP
 from learners.export import atomic_write, jsonable
 from learners.tune import TuneConfig, TuneResult, tune
 from mjx_models import elbow1 as E
@@ -38,6 +39,8 @@ class TuneJob:
     lr: float = 0.1
     tune_cycles: int = 2  # elbow1: flexion-extensions per tuning rollout (evaluation uses the protocol's 10)
     eval_cycles: int = 10
+    predictor_hidden: int = 16
+    seed: int = 0
     payloads_kg: tuple[float, ...] = (0.0, 1.1)  # the study's test conditions
     function_payloads_kg: tuple[float, ...] = (0.0, 0.55, 1.1)  # tuning M(m_p), D(m_p)
     users: tuple[tuple[float, float], ...] = ((155.0, 50.0), (165.0, 60.0), (172.0, 70.0), (180.0, 82.0),
@@ -95,15 +98,23 @@ def tune_elbow(job: TuneJob, progress_factory=None) -> dict:
               progress=_progress(progress_factory, "M(m_p), D(m_p)", cfg))
     t_fn = time.perf_counter() - t0
 
+    predictor = train_predictor(robot, job)
+
     evp = T.Protocol(cycles=job.eval_cycles)
     payloads = jnp.asarray(job.payloads_kg, jnp.float32)
 
-    @jax.jit
-    def evaluate(prm, ff, on):
-        def one(m, M, D, k):
-            return T.rollout(robot, E.AdmittanceParams(M=M, D=D), {"payload_kg": m, "control_on": on}, evp,
-                             ff_gain=k)
-        return jax.vmap(one)(payloads, prm.M, prm.D, ff)
+    lstm_ff = TP.feedforward(predictor["params"], predictor["scaler"])
+
+    def evaluator(feedforward):
+        @jax.jit
+        def evaluate(prm, ff, on):
+            def one(m, M, D, k):
+                return T.rollout(robot, E.AdmittanceParams(M=M, D=D), {"payload_kg": m, "control_on": on}, evp,
+                                 feedforward=feedforward, ff_gain=k)
+            return jax.vmap(one)(payloads, prm.M, prm.D, ff)
+        return evaluate
+
+    evaluate, evaluate_lstm = evaluator(None), evaluator(lstm_ff)
 
     per_prm, per_ff = per_payload_params(per.params)
     fn_prm, fn_ff = function_params(fn.params, payloads)
@@ -114,10 +125,12 @@ def tune_elbow(job: TuneJob, progress_factory=None) -> dict:
         "hand-tuned (M = 0.1 + 0.09·m_p, D = 0.01)": (*hand_tuned(payloads), 1.0),
         "tuned per payload": (per_prm, per_ff, 1.0),
         "tuned M(m_p), D(m_p)": (fn_prm, fn_ff * ones, 1.0),
+        "hand-tuned + LSTM predictor": (*hand_tuned(payloads), 1.0),
+        "tuned per payload + LSTM predictor": (per_prm, per_ff, 1.0),
     }
     rows, traces = [], {}
     for name, (prm, ff, on) in variants.items():
-        tr = jax.device_get(evaluate(prm, ff, on))
+        tr = jax.device_get((evaluate_lstm if "LSTM" in name else evaluate)(prm, ff, on))
         traces[name] = tr
         rms = jax.vmap(T.transparency)(tr)
         for i, m in enumerate(job.payloads_kg):
@@ -127,8 +140,26 @@ def tune_elbow(job: TuneJob, progress_factory=None) -> dict:
     fn_raw = {k: float(v) for k, v in fn.params.items()}
     return {"robot": "elbow1", "job": dataclasses.asdict(job), "rows": rows,
             "tuning": {"per_payload": _history(per, t_per), "function": _history(fn, t_fn)},
-            "function_of_payload": fn_raw, "traces": traces, "dt": robot.dt,
+            "function_of_payload": fn_raw, "predictor": predictor["report"],
+            "predictor_curve": predictor["curve"], "traces": traces, "dt": robot.dt,
             "period_s": evp.period_s}
+
+
+def train_predictor(robot, job: TuneJob) -> dict:
+    """The LSTM torque predictor, trained on inverse-dynamics streams of 5 payloads × 2 movement speeds and
+    tested on 2 other payloads at a third speed; returns params, scaler and the report (RMSE vs holding)."""
+    train = [s for period in (1.6, 2.6) for s in T.torque_streams(robot, (0.0, 0.4, 0.8, 1.2, 1.5),
+                                                                    T.Protocol(cycles=3, period_s=period))]
+    test = list(T.torque_streams(robot, (0.2, 1.1), T.Protocol(cycles=3, period_s=2.0)))
+    scaler = TP.Scaler.fit(train)
+    x, y, _ = TP.windows(train, scaler)
+    params, history = TP.train(jax.random.PRNGKey(job.seed), x, y, hidden=job.predictor_hidden)
+    x_te, _, s_te = TP.windows(test[1:], scaler)
+    curve = {"tau_id": np.asarray(test[1][TP.LAGS + TP.HORIZON:]),
+             "lstm": np.asarray(TP.predict(params, scaler, x_te, s_te))}
+    report = {**TP.evaluate(params, scaler, test), "train_mse": history, "hidden": job.predictor_hidden,
+              "scaler": dataclasses.asdict(scaler)}
+    return {"params": params, "scaler": scaler, "report": report, "curve": curve}
 
 
 # -- exo3 -----------------------------------------------------------------------------------------------
@@ -207,10 +238,14 @@ def format_summary(r: dict) -> str:
         by = {(x["controller"], x["payload_kg"]): x["rms_interaction_nm"] for x in r["rows"]}
         hand = "hand-tuned (M = 0.1 + 0.09·m_p, D = 0.01)"
         lines.append("")
-        for name in ("tuned per payload", "tuned M(m_p), D(m_p)"):
+        for name in ("tuned per payload", "tuned M(m_p), D(m_p)", "hand-tuned + LSTM predictor",
+                     "tuned per payload + LSTM predictor"):
             for m in r["job"]["payloads_kg"]:
                 gain = 100.0 * (1.0 - by[(name, m)] / by[(hand, m)])
                 lines.append(f"- {name}, {m:.2f} kg: RMS interaction torque {gain:.1f}% lower than hand-tuned")
+        pr = r["predictor"]
+        lines.append(f"- LSTM torque predictor ({pr['hidden']} units, 10 ms ahead) on held-out payloads and speed: "
+                     f"RMSE {pr['lstm_rmse_nm']:.3f} N·m vs {pr['hold_rmse_nm']:.3f} N·m holding the last value")
         f = r["function_of_payload"]
         lines.append(f"- M(m_p) = softplus({f['M0']:.3f} + {f['M1']:.3f}·m_p), "
                      f"D(m_p) = softplus({f['D0']:.3f} + {f['D1']:.3f}·m_p), ff gain {f['ff']:.3f}")
@@ -240,7 +275,7 @@ def run(job: TuneJob, out: pathlib.Path, log: Callable[[str], None] = print, pro
     log(summary)
     plots = tune_plots.plot_results(r, out)
     atomic_write(out / "summary.md", (f"# exolab tune --robot {job.robot}\n\n" + summary + "\n").encode())
-    keep = {k: v for k, v in r.items() if k not in ("traces", "curves")}
+    keep = {k: v for k, v in r.items() if k not in ("traces", "curves", "predictor_curve")}
     atomic_write(out / "results.json", (json.dumps(jsonable(keep), indent=2) + "\n").encode())
     log(f"wrote {out / 'results.json'}, {out / 'summary.md'}, {', '.join(str(p) for p in plots)}")
     return r

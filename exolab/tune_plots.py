@@ -41,6 +41,7 @@ def plot_results(r: dict, out: pathlib.Path) -> list[pathlib.Path]:
     paths = [_save(fig, out / "loss_history.png")]
     if r["robot"] == "elbow1":
         paths.append(_plot_torque(r, out / "interaction_torque.png"))
+        paths.append(_plot_prediction(r, out / "torque_prediction.png"))
     else:
         paths.append(_plot_steps(r, out / "step_responses.png"))
     return paths
@@ -58,6 +59,22 @@ def _plot_torque(r: dict, path: pathlib.Path) -> pathlib.Path:
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time (s)")
     axes[0, 0].legend(fontsize=7, ncol=2)
+    return _save(fig, path)
+
+
+def _plot_prediction(r: dict, path: pathlib.Path) -> pathlib.Path:
+    c = r["predictor_curve"]
+    n = int(round(r["period_s"] / r["dt"]))
+    t = np.arange(n) * r["dt"]
+    fig, ax = plt.subplots(figsize=(9, 3.2))
+    ax.plot(t, c["tau_id"][:n], label="inverse-dynamics torque τ[t+5]", lw=1.5)
+    ax.plot(t, c["lstm"][:n], "--", label="LSTM prediction from τ[t−3..t]", lw=1)
+    ax.plot(t[5:], c["tau_id"][: n - 5], ":", label="holding the last value τ[t]", lw=1)
+    pr = r["predictor"]
+    ax.set(xlabel="time (s)", ylabel="torque (N·m)",
+           title=f"10 ms ahead, held-out 1.1 kg: LSTM RMSE {pr['lstm_rmse_nm']:.3f} N·m, hold {pr['hold_rmse_nm']:.3f}")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
     return _save(fig, path)
 
 

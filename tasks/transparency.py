@@ -140,3 +140,14 @@ def objective(traces: dict, p: Protocol) -> tuple[jax.Array, dict]:
     rms = transparency(traces)
     chatter = jnp.sqrt(jnp.mean(traces["dcurrent"] ** 2))
     return rms + p.smooth_weight * chatter, {"rms_nm": rms, "chatter_a": chatter, "diverged": diverged(traces)}
+
+
+def torque_streams(robot: E.Elbow1, payloads_kg, p: Protocol) -> np.ndarray:
+    """Inverse-dynamics torque streams (C, T) N·m of the protocol under the hand-tuned controller with the
+    inverse-dynamics feed-forward, one per payload: the torque predictor's training and test data."""
+    conds = conditions(payloads_kg)
+
+    def one(cond):
+        return rollout(robot, E.default_admittance(cond["payload_kg"]), cond, p)["tau_id"]
+
+    return np.asarray(jax.jit(jax.vmap(one))(conds))
