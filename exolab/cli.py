@@ -218,7 +218,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     from exolab import tune
 
     try:
-        kw = {k: v for k, v in (("steps", args.steps), ("lr", args.lr), ("tune_cycles", args.tune_cycles)) if v}
+        kw = {k: v for k, v in (("steps", args.steps), ("lr", args.lr), ("tune_cycles", args.tune_cycles))
+              if v is not None}
         job = tune.TuneJob(robot=args.robot, **kw)
         tune.run(job, pathlib.Path(args.out or f"runs/tune_{args.robot}"), progress_factory=_TuneBar)
     except ValueError as e:

@@ -20,12 +20,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from learners import payload_classifier as PC
 from learners import torque_predictor as TP
 from learners.export import atomic_write, jsonable
 from learners.tune import TuneConfig, TuneResult, tune
 from mjx_models import elbow1 as E
 from mjx_models import exo3 as X
 from mjx_models.registry import load
+from tasks import fmg as FMG
 from tasks import step_response as S
 from tasks import transparency as T
 
@@ -107,11 +109,11 @@ def tune_elbow(job: TuneJob, progress_factory=None) -> dict:
 
     def evaluator(feedforward):
         @jax.jit
-        def evaluate(prm, ff, on):
-            def one(m, M, D, k):
-                return T.rollout(robot, E.AdmittanceParams(M=M, D=D), {"payload_kg": m, "control_on": on}, evp,
-                                 feedforward=feedforward, ff_gain=k)
-            return jax.vmap(one)(payloads, prm.M, prm.D, ff)
+        def evaluate(prm, ff, on, m_hat):
+            def one(m, mh, M, D, k):
+                cond = {"payload_kg": m, "control_on": on, "payload_hat_kg": mh}
+                return T.rollout(robot, E.AdmittanceParams(M=M, D=D), cond, evp, feedforward=feedforward, ff_gain=k)
+            return jax.vmap(one)(payloads, m_hat, prm.M, prm.D, ff)
         return evaluate
 
     evaluate, evaluate_lstm = evaluator(None), evaluator(lstm_ff)
@@ -119,6 +121,8 @@ def tune_elbow(job: TuneJob, progress_factory=None) -> dict:
     per_prm, per_ff = per_payload_params(per.params)
     fn_prm, fn_ff = function_params(fn.params, payloads)
     ones = jnp.ones_like(payloads)
+    sensing = payload_sensing(robot, job)
+    m_hat = jnp.asarray(sensing["estimated_kg"], jnp.float32)
     variants = {
         "control disabled": (*hand_tuned(payloads), 0.0),
         "hand-tuned, no feed-forward": (hand_tuned(payloads)[0], 0.0 * ones, 1.0),
@@ -127,21 +131,26 @@ def tune_elbow(job: TuneJob, progress_factory=None) -> dict:
         "tuned M(m_p), D(m_p)": (fn_prm, fn_ff * ones, 1.0),
         "hand-tuned + LSTM predictor": (*hand_tuned(payloads), 1.0),
         "tuned per payload + LSTM predictor": (per_prm, per_ff, 1.0),
+        "hand-tuned, FMG-classified payload": (*hand_tuned(m_hat), 1.0),
+        "tuned M(m_p), D(m_p), FMG-classified payload": (*function_params(fn.params, m_hat)[:1], fn_ff * ones, 1.0),
     }
     rows, traces = [], {}
     for name, (prm, ff, on) in variants.items():
-        tr = jax.device_get((evaluate_lstm if "LSTM" in name else evaluate)(prm, ff, on))
+        believed = m_hat if "FMG" in name else payloads
+        tr = jax.device_get((evaluate_lstm if "LSTM" in name else evaluate)(prm, ff, on, believed))
         traces[name] = tr
         rms = jax.vmap(T.transparency)(tr)
         for i, m in enumerate(job.payloads_kg):
-            rows.append({"controller": name, "payload_kg": m, "rms_interaction_nm": float(rms[i]),
+            rows.append({"controller": name, "payload_kg": m, "believed_payload_kg": float(believed[i]),
+                         "rms_interaction_nm": float(rms[i]),
                          "M": float(prm.M[i]), "D": float(prm.D[i]), "ff_gain": float(jnp.asarray(ff)[i]),
                          "diverged": bool(T.diverged(jax.tree.map(lambda x, i=i: x[i], tr)))})
     fn_raw = {k: float(v) for k, v in fn.params.items()}
     return {"robot": "elbow1", "job": dataclasses.asdict(job), "rows": rows,
             "tuning": {"per_payload": _history(per, t_per), "function": _history(fn, t_fn)},
             "function_of_payload": fn_raw, "predictor": predictor["report"],
-            "predictor_curve": predictor["curve"], "traces": traces, "dt": robot.dt,
+            "predictor_curve": predictor["curve"],
+            "payload_sensing": sensing, "traces": traces, "dt": robot.dt,
             "period_s": evp.period_s}
 
 
@@ -160,6 +169,25 @@ def train_predictor(robot, job: TuneJob) -> dict:
     report = {**TP.evaluate(params, scaler, test), "train_mse": history, "hidden": job.predictor_hidden,
               "scaler": dataclasses.asdict(scaler)}
     return {"params": params, "scaler": scaler, "report": report, "curve": curve}
+
+
+def payload_sensing(robot, job: TuneJob) -> dict:
+    """FMG payload classifier: 5-fold cross-validation over 10 simulated band donnings, then a model trained
+    on all of them classifies the test payloads from a new donning (majority vote over its movements)."""
+    key = jax.random.PRNGKey(job.seed + 1)
+    x, y = FMG.dataset(robot, key, sessions=10)
+    x = FMG.standardise(x)
+    n = len(FMG.PAYLOAD_CLASSES_KG)
+    cv = PC.cross_validate(jax.random.fold_in(key, 1), x, y, n, folds=5, epochs=80)
+    params, _ = PC.train(jax.random.fold_in(key, 2), x.reshape(-1, x.shape[-1]), y.reshape(-1), n, epochs=80)
+    payloads = (0.0,) + tuple(m for m in job.payloads_kg if m != 0.0)
+    x_new, _ = FMG.dataset(robot, jax.random.fold_in(key, 3), sessions=1, payloads_kg=payloads)
+    x_new = FMG.standardise(x_new)[0]  # (P, N, 9)
+    votes = [int(np.bincount(PC.predict(params, xp), minlength=n).argmax()) for xp in x_new]
+    est = dict(zip(payloads, (FMG.PAYLOAD_CLASSES_KG[v] for v in votes), strict=True))
+    return {"classes_kg": list(FMG.PAYLOAD_CLASSES_KG), "fold_accuracy": cv["fold_accuracy"],
+            "accuracy": cv["accuracy"], "vote_accuracy": cv["vote_accuracy"], "confusion": cv["confusion"].tolist(),
+            "estimated_kg": [est[m] for m in job.payloads_kg]}
 
 
 # -- exo3 -----------------------------------------------------------------------------------------------
@@ -239,13 +267,20 @@ def format_summary(r: dict) -> str:
         hand = "hand-tuned (M = 0.1 + 0.09·m_p, D = 0.01)"
         lines.append("")
         for name in ("tuned per payload", "tuned M(m_p), D(m_p)", "hand-tuned + LSTM predictor",
-                     "tuned per payload + LSTM predictor"):
+                     "tuned per payload + LSTM predictor", "tuned M(m_p), D(m_p), FMG-classified payload"):
             for m in r["job"]["payloads_kg"]:
                 gain = 100.0 * (1.0 - by[(name, m)] / by[(hand, m)])
-                lines.append(f"- {name}, {m:.2f} kg: RMS interaction torque {gain:.1f}% lower than hand-tuned")
+                word = "lower" if gain >= 0 else "higher"
+                lines.append(f"- {name}, {m:.2f} kg: RMS interaction torque {abs(gain):.1f}% {word} than hand-tuned")
         pr = r["predictor"]
         lines.append(f"- LSTM torque predictor ({pr['hidden']} units, 10 ms ahead) on held-out payloads and speed: "
                      f"RMSE {pr['lstm_rmse_nm']:.3f} N·m vs {pr['hold_rmse_nm']:.3f} N·m holding the last value")
+        ps = r["payload_sensing"]
+        lines.append(f"- FMG payload classifier ({len(ps['classes_kg'])} classes 0–{ps['classes_kg'][-1]} kg, "
+                     f"5-fold over donnings): per-sample accuracy {100 * ps['accuracy']:.1f}%, "
+                     f"majority vote per movement "
+                     f"{100 * ps['vote_accuracy']:.1f}%; new donning: {r['job']['payloads_kg']} kg classified as "
+                     f"{ps['estimated_kg']} kg")
         f = r["function_of_payload"]
         lines.append(f"- M(m_p) = softplus({f['M0']:.3f} + {f['M1']:.3f}·m_p), "
                      f"D(m_p) = softplus({f['D0']:.3f} + {f['D1']:.3f}·m_p), ff gain {f['ff']:.3f}")

@@ -42,6 +42,7 @@ def plot_results(r: dict, out: pathlib.Path) -> list[pathlib.Path]:
     if r["robot"] == "elbow1":
         paths.append(_plot_torque(r, out / "interaction_torque.png"))
         paths.append(_plot_prediction(r, out / "torque_prediction.png"))
+        paths.append(_plot_confusion(r, out / "payload_confusion.png"))
     else:
         paths.append(_plot_steps(r, out / "step_responses.png"))
     return paths
@@ -75,6 +76,21 @@ def _plot_prediction(r: dict, path: pathlib.Path) -> pathlib.Path:
            title=f"10 ms ahead, held-out 1.1 kg: LSTM RMSE {pr['lstm_rmse_nm']:.3f} N·m, hold {pr['hold_rmse_nm']:.3f}")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def _plot_confusion(r: dict, path: pathlib.Path) -> pathlib.Path:
+    ps = r["payload_sensing"]
+    m = np.asarray(ps["confusion"], float)
+    frac = m / np.maximum(m.sum(axis=1, keepdims=True), 1)
+    fig, ax = plt.subplots(figsize=(5.5, 4.8))
+    im = ax.imshow(frac, cmap="Blues", vmin=0, vmax=1)
+    labels = [f"{c:g}" for c in ps["classes_kg"]]
+    ax.set_xticks(range(len(labels)), labels, fontsize=7)
+    ax.set_yticks(range(len(labels)), labels, fontsize=7)
+    ax.set(xlabel="predicted payload (kg)", ylabel="true payload (kg)",
+           title=f"FMG payload classifier, 5-fold: {100 * ps['accuracy']:.0f}% per sample")
+    fig.colorbar(im, ax=ax, label="fraction of the true class")
     return _save(fig, path)
 
 

@@ -87,7 +87,8 @@ def _model_with_payload(robot: E.Elbow1, payload_kg):
 def rollout(robot: E.Elbow1, params: E.AdmittanceParams, cond: dict, p: Protocol = Protocol(),
             feedforward: Feedforward | None = None, ff_gain=1.0, steps: int | None = None) -> dict:
     """Run the protocol under one condition. Returns traces (T,): t, tau_int (N·m), tau_id (N·m, the
-    inverse-dynamics torque of link + believed payload), tau_ff (fed forward), theta, theta_h (rad),
+    inverse-dynamics torque of link + believed payload), tau_ff (fed forward), theta, theta_h (rad), tau_h
+    (the wearer's muscle torque, N·m),
     current (A), moving (bool), diverged (bool)."""
     c = robot.config
     ff_init, ff = feedforward or id_feedforward()
@@ -117,7 +118,7 @@ def rollout(robot: E.Elbow1, params: E.AdmittanceParams, cond: dict, p: Protocol
         cur = cond["control_on"] * cur
         s = robot.step_with(model, s, cur)
         out = {"t": t, "tau_int": s.obs[4], "tau_id": tau_id, "tau_ff": tau_ff, "theta": s.obs[0],
-               "theta_h": s.obs[2], "current": cur[0], "dcurrent": cur[0] - cur_prev,
+               "theta_h": s.obs[2], "tau_h": tau_h, "current": cur[0], "dcurrent": cur[0] - cur_prev,
                "moving": jnp.abs(omega_h) > p.moving_rad_s, "diverged": s.done > 0}
         return (s, filt, ff_c, omega, acc, cur[0]), out
 

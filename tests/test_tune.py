@@ -134,3 +134,10 @@ def test_pd_gain_gradient_matches_finite_differences():
     f = jax.jit(loss)
     fd = central_fd(lambda x: f(jnp.asarray(x, jnp.float32)), v0, eps=0.02)
     np.testing.assert_allclose(grad, fd, rtol=0.05, atol=0.02 * np.abs(fd).max())
+
+
+def test_cli_rejects_a_bad_job_with_a_clear_error(capsys, tmp_path):
+    from exolab.cli import main
+
+    assert main(["tune", "--robot", "elbow1", "--steps", "0", "--out", str(tmp_path)]) == 2
+    assert "steps (0)" in capsys.readouterr().err
