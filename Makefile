@@ -16,9 +16,12 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/exolab personalize --out runs/personalize
 
+# JAX's persistent compilation cache lets the two pytest workers and the notebook kernels reuse each
+# other's compiled programs (a fresh clone starts with an empty cache)
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -n 2
+	JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.pytest_cache/jax JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=2 \
+		$(BIN)/python -m pytest -n 2 --durations=25
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/sim_throughput.py
