@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from learners import payload_classifier as PC
+from learners import quantize as QZ
 from learners import torque_predictor as TP
 from learners.export import atomic_write, jsonable
 from learners.tune import TuneConfig, TuneResult, tune
@@ -81,8 +82,9 @@ def _elbow_objective(robot, proto: T.Protocol, param_fn):
     return objective
 
 
-def tune_elbow(job: TuneJob, progress_factory=None) -> dict:
-    """Both tunings and the transparency test; returns the results dict (and the tuning histories)."""
+def tune_elbow(job: TuneJob, progress_factory=None, header="elbow_int8.h") -> dict:
+    """Both tunings, the torque predictor, the payload classifier, their int8 versions (C header at
+    `header`) and the transparency test; returns the results dict."""
     robot = load("elbow1")
     proto = T.Protocol(cycles=job.tune_cycles)
     cfg = TuneConfig(steps=job.steps, lr=job.lr, chunk=max(1, min(10, job.steps)))
@@ -122,6 +124,8 @@ def tune_elbow(job: TuneJob, progress_factory=None) -> dict:
     fn_prm, fn_ff = function_params(fn.params, payloads)
     ones = jnp.ones_like(payloads)
     sensing = payload_sensing(robot, job)
+    int8 = quantise(predictor, sensing, predictor["test"], job, header)
+    sensing = {k: v for k, v in sensing.items() if k != "data"}
     m_hat = jnp.asarray(sensing["estimated_kg"], jnp.float32)
     variants = {
         "control disabled": (*hand_tuned(payloads), 0.0),
@@ -150,7 +154,7 @@ def tune_elbow(job: TuneJob, progress_factory=None) -> dict:
             "tuning": {"per_payload": _history(per, t_per), "function": _history(fn, t_fn)},
             "function_of_payload": fn_raw, "predictor": predictor["report"],
             "predictor_curve": predictor["curve"],
-            "payload_sensing": sensing, "traces": traces, "dt": robot.dt,
+            "payload_sensing": sensing, "int8": int8, "traces": traces, "dt": robot.dt,
             "period_s": evp.period_s}
 
 
@@ -168,7 +172,8 @@ def train_predictor(robot, job: TuneJob) -> dict:
              "lstm": np.asarray(TP.predict(params, scaler, x_te, s_te))}
     report = {**TP.evaluate(params, scaler, test), "train_mse": history, "hidden": job.predictor_hidden,
               "scaler": dataclasses.asdict(scaler)}
-    return {"params": params, "scaler": scaler, "report": report, "curve": curve}
+    return {"params": params, "scaler": scaler, "report": report, "curve": curve, "test": test,
+            "calibration_x": x[::20]}
 
 
 def payload_sensing(robot, job: TuneJob) -> dict:
@@ -187,7 +192,33 @@ def payload_sensing(robot, job: TuneJob) -> dict:
     est = dict(zip(payloads, (FMG.PAYLOAD_CLASSES_KG[v] for v in votes), strict=True))
     return {"classes_kg": list(FMG.PAYLOAD_CLASSES_KG), "fold_accuracy": cv["fold_accuracy"],
             "accuracy": cv["accuracy"], "vote_accuracy": cv["vote_accuracy"], "confusion": cv["confusion"].tolist(),
-            "estimated_kg": [est[m] for m in job.payloads_kg]}
+            "estimated_kg": [est[m] for m in job.payloads_kg], "data": (x, y)}
+
+
+def quantise(predictor: dict, sensing: dict, test_streams, job: TuneJob, header) -> dict:
+    """int8 post-training quantisation of both networks (calibrated on training data), accuracy before and
+    after, and the C header. The classifier is retrained on donnings 0–7 and scored on 8–9 for this check."""
+    x, y = sensing["data"]
+    f = x.shape[-1]
+    n = len(FMG.PAYLOAD_CLASSES_KG)
+    params, _ = PC.train(jax.random.PRNGKey(job.seed + 5), x[:8].reshape(-1, f), y[:8].reshape(-1), n, epochs=80)
+    params = [(np.asarray(w), np.asarray(b)) for w, b in params]
+    x_cal = x[:8].reshape(-1, f)[::7]
+    q_mlp = QZ.quantize_mlp(params, x_cal)
+    x_te, y_te = x[8:].reshape(-1, f), y[8:].reshape(-1)
+    acc_f = float(np.mean(np.argmax(QZ.mlp_float(params, x_te), -1) == y_te))
+    acc_q = float(np.mean(np.argmax(QZ.mlp_int8(q_mlp, QZ.mlp_input(q_mlp, x_te)), -1) == y_te))
+    sc = predictor["scaler"]
+    p = {k: np.asarray(v) for k, v in predictor["params"].items()}
+    q_lstm = QZ.quantize_lstm(p, predictor["calibration_x"])
+    xw, yw, s_now = TP.windows(test_streams, sc)
+    target = sc.unscale(s_now + yw)
+    rmse = lambda pred: float(np.sqrt(np.mean((sc.unscale(s_now + pred) - target) ** 2)))  # noqa: E731
+    path = QZ.write_c_header(header, {"payload": q_mlp, "torque": q_lstm})
+    return {"classifier_accuracy_float": acc_f, "classifier_accuracy_int8": acc_q,
+            "predictor_rmse_nm_float": rmse(QZ.lstm_float(p, xw)),
+            "predictor_rmse_nm_int8": rmse(QZ.lstm_int8(q_lstm, xw)),
+            "predictor_rmse_nm_hold": rmse(np.zeros_like(yw)), "header": str(path), "header_bytes": path.stat().st_size}
 
 
 # -- exo3 -----------------------------------------------------------------------------------------------
@@ -281,6 +312,12 @@ def format_summary(r: dict) -> str:
                      f"majority vote per movement "
                      f"{100 * ps['vote_accuracy']:.1f}%; new donning: {r['job']['payloads_kg']} kg classified as "
                      f"{ps['estimated_kg']} kg")
+        q = r["int8"]
+        lines.append(f"- int8 (post-training, full-integer; C header {q['header_bytes']:,} bytes): payload classifier "
+                     f"{100 * q['classifier_accuracy_float']:.1f}% → {100 * q['classifier_accuracy_int8']:.1f}% on "
+                     f"held-out donnings; torque predictor RMSE {q['predictor_rmse_nm_float']:.3f} → "
+                     f"{q['predictor_rmse_nm_int8']:.3f} N·m (holding the last value: "
+                     f"{q['predictor_rmse_nm_hold']:.3f})")
         f = r["function_of_payload"]
         lines.append(f"- M(m_p) = softplus({f['M0']:.3f} + {f['M1']:.3f}·m_p), "
                      f"D(m_p) = softplus({f['D0']:.3f} + {f['D1']:.3f}·m_p), ff gain {f['ff']:.3f}")
@@ -305,7 +342,10 @@ def run(job: TuneJob, out: pathlib.Path, log: Callable[[str], None] = print, pro
     from exolab import tune_plots
 
     out.mkdir(parents=True, exist_ok=True)
-    r = (tune_elbow if job.robot == "elbow1" else tune_exo3)(job, progress_factory)
+    if job.robot == "elbow1":
+        r = tune_elbow(job, progress_factory, header=out / "elbow_int8.h")
+    else:
+        r = tune_exo3(job, progress_factory)
     summary = format_summary(r)
     log(summary)
     plots = tune_plots.plot_results(r, out)
