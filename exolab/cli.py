@@ -104,7 +104,7 @@ def cmd_personalize(args: argparse.Namespace) -> int:
     try:
         maml = dataclasses.replace(cfg.maml, **overrides)
         cfg = dataclasses.replace(cfg, decoder=decoder, maml=maml,
-                                  seeds=args.seeds if args.seeds is not None else cfg.seeds)
+                                  seeds=args.seeds if args.seeds is not None else cfg.seeds, devices=args.devices)
         if cfg.seeds < 1:
             raise ValueError(f"--seeds must be >= 1, got {cfg.seeds}")
         personalize.run(cfg, pathlib.Path(args.out), progress_factory=_Bar)
@@ -152,9 +152,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     data_cfg = dataclasses.replace(personalize.default_config(), small_data=args.small)
-    sweep.sweep(pathlib.Path(args.out), decoders, args.ways, args.shots, args.seeds, mc, data_cfg,
-                scenario=args.scenario,
-                bar_factory=lambda n: tqdm(total=n, desc="sweep", unit="config", file=sys.stderr))
+    try:
+        sweep.sweep(pathlib.Path(args.out), decoders, args.ways, args.shots, args.seeds, mc, data_cfg,
+                    scenario=args.scenario, devices=args.devices,
+                    bar_factory=lambda n: tqdm(total=n, desc="sweep", unit="config", file=sys.stderr))
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print((pathlib.Path(args.out) / "table.md").read_text())
     return 0
 
@@ -232,7 +236,8 @@ def cmd_rl(args: argparse.Namespace) -> int:
     from exolab import rl
 
     overrides = {k: v for k, v in (("total_timesteps", args.steps), ("num_envs", args.envs),
-                                   ("seed", args.seed), ("fes_arm", args.fes_arm), ("algo", args.algo))
+                                   ("seed", args.seed), ("fes_arm", args.fes_arm), ("algo", args.algo),
+                                   ("devices", args.devices))
                  if v is not None}
     try:
         cfg = rl.config_for(args.env, **overrides)
@@ -260,6 +265,8 @@ def build_parser() -> argparse.ArgumentParser:
         "to --out.",
     )
     pz.add_argument("--out", default="runs/personalize", help="output folder (default: %(default)s)")
+    pz.add_argument("--devices", type=int, default=1,
+                    help="split the seeds over this many devices (default: 1); --seeds must be a multiple")
     pz.add_argument("--data", default="synthetic", choices=("synthetic", "ninapro"),
                     help="simulated exo3 users (default) or the real NinaPro DB1 files in ../shared/data")
     pz.add_argument("--full", action="store_true", help="the study's scale: 4000 epochs, 5 seeds")
@@ -286,6 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--scenario", default="new_users", help="adaptation scenario (default: new_users)")
     sw.add_argument("--small", action="store_true", help="the quick simulated dataset (tests, smoke runs)")
     sw.add_argument("--out", default="runs/sweep", help="output folder (default: %(default)s)")
+    sw.add_argument("--devices", type=int, default=1,
+                    help="split each configuration's seeds over this many devices (default: 1)")
     sw.set_defaults(fn=cmd_sweep)
     sc = sub.add_parser(
         "scenarios",
@@ -320,6 +329,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--fes-arm", choices=("model", "mjx"),
                    help="fes: train on the study's learned arm model (default) or on the MJX arm itself")
     r.add_argument("--seed", type=int, help="PRNG seed (default: 0)")
+    r.add_argument("--devices", type=int,
+                   help="PPO: split the environments over this many devices (default: 1); --envs must divide")
     r.add_argument("--out", help="output folder (default: runs/rl_<env>)")
     r.set_defaults(fn=cmd_rl)
     t = sub.add_parser(

@@ -46,6 +46,7 @@ class PersonalizeConfig:
     pooled_lr: float = 1e-3
     scratch_steps: int = 10
     scratch_lr: float = 1e-3
+    devices: int = 1  # split the seeds over this many devices (seeds must divide)
 
 
 def default_config(full: bool = False, data: str = "synthetic") -> PersonalizeConfig:
@@ -86,10 +87,22 @@ def seeded(x, n):
     return jax.tree.map(lambda a: jnp.broadcast_to(jnp.asarray(a), (n, *np.shape(a))), x)
 
 
+def seed_mesh(devices: int, seeds: int):
+    """A device mesh for splitting `seeds` restarts over `devices` devices, or None for one device."""
+    if devices < 1 or seeds % devices:
+        raise ValueError(f"--seeds ({seeds}) must be a positive multiple of --devices ({devices})")
+    if devices == 1:
+        return None
+    from learners.sharding import device_mesh
+
+    return device_mesh(devices)
+
+
 def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress_factory=None) -> dict[str, Any]:
     """The whole job; writes checkpoints, export, results.json, summary.md and plots under `out`."""
     out.mkdir(parents=True, exist_ok=True)
     key = jax.random.PRNGKey(0) if key is None else key
+    mesh = seed_mesh(cfg.devices, cfg.seeds)  # before any work: a bad request fails at once
     decoder_name = DECODER_ALIASES.get(cfg.decoder, cfg.decoder)
     t0 = time.perf_counter()
     ts, split, meta = build_data(cfg, key)
@@ -118,7 +131,7 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
         states[name], histories[name] = train(
             learner, params0, ts, pools, norm, keys, epochs=mc.epochs, eval_every=mc.eval_every,
             evaluate=evaluate, checkpointer=ckpt, description=description | {"learner": name},
-            progress=(lambda e, n, r, bar=bar: bar.update(e, r)) if bar else None)
+            progress=(lambda e, n, r, bar=bar: bar.update(e, r)) if bar else None, mesh=mesh)
         ckpt.close()
         if bar:
             bar.close()

@@ -51,6 +51,7 @@ class RLRun:
     fes_arm: str = "model"  # FES training arm: "model" (the study's learned arm) or "mjx"
     seed: int = 0
     algo: str = "ppo"  # or "qppo"
+    devices: int | None = None  # split the environments over this many devices (PPO); None: one device
 
 
 def config_for(env: str, **overrides) -> RLRun:
@@ -58,7 +59,7 @@ def config_for(env: str, **overrides) -> RLRun:
     if env not in DEFAULTS:
         raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENV_CHOICES)}")
     ppo_fields = {f.name for f in dataclasses.fields(PPOConfig)}
-    bad = set(overrides) - ppo_fields - {"fes_arm", "seed", "algo"}
+    bad = set(overrides) - ppo_fields - {"fes_arm", "seed", "algo", "devices"}
     if bad:
         raise ValueError(f"unknown option(s) {sorted(bad)}")
     rest = {k: v for k, v in overrides.items() if k not in ppo_fields}
@@ -67,6 +68,12 @@ def config_for(env: str, **overrides) -> RLRun:
     # Q-PPO on the laparoscope starts from the thesis's Table V
     base = QPPOConfig().ppo if (env, rest.get("algo")) == ("lap_reach", "qppo") else DEFAULTS[env]
     ppo = dataclasses.replace(base, **{k: v for k, v in overrides.items() if k in ppo_fields})
+    devices = rest.get("devices") or 1
+    if devices > 1 and rest.get("algo") == "qppo":
+        raise ValueError("--devices applies to PPO; Q-PPO runs on one device")
+    if devices > 1 and ppo.num_envs % devices:
+        raise ValueError(f"num_envs = {ppo.num_envs} does not divide over {devices} devices; choose --envs as a "
+                         "multiple of --devices")
     if rest.get("fes_arm", "model") not in ("model", "mjx"):
         raise ValueError(f"fes_arm must be 'model' or 'mjx', got {rest['fes_arm']!r}")
     return RLRun(env=env, ppo=ppo, **rest)
@@ -184,8 +191,15 @@ def run(cfg: RLRun, out, log: Callable[[str], None] = print, progress_factory=No
     ck = Checkpointer(out / "checkpoints", every=max(1, cfg.ppo.num_updates // 10))
     bar = progress_factory(cfg.ppo.num_updates * cfg.ppo.batch_size, cfg.algo) if progress_factory else None
     t0 = time.perf_counter()
+    mesh = None
+    if cfg.devices and cfg.devices > 1:
+        from learners.sharding import device_mesh
+
+        mesh = device_mesh(cfg.devices)
+        log(f"environments split over {cfg.devices} devices ({jax.devices()[0].device_kind})")
+    extra = {"mesh": mesh} if mesh is not None else {}
     ts, history = learner.run(key, chunk=max(1, cfg.ppo.num_updates // 50), checkpointer=ck,
-                              description=description, progress_fn=bar.update if bar else None)
+                              description=description, progress_fn=bar.update if bar else None, **extra)
     ts = ts.base if cfg.algo == "qppo" else ts
     train_s = time.perf_counter() - t0
     if bar:

@@ -32,7 +32,7 @@ def config_name(decoder: str, ways: int, shots: int) -> str:
     return f"{SHORT.get(decoder, decoder)}_{ways}way_{shots}shot"
 
 
-def run_config(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, seeds: int, key) -> dict:
+def run_config(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, seeds: int, key, mesh=None) -> dict:
     """Meta-train one configuration; returns its record (status ok, per-seed final losses, curve)."""
     S = seeds
     norm, pools = personalize.seeded(st, S), personalize.seeded(split, S)
@@ -44,16 +44,18 @@ def run_config(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, seeds: i
     ev = make_evaluator(maml, ts, pools, norm, jax.random.fold_in(key, 2), meta["targets_in_rad"])
     t = time.perf_counter()
     _, hist = train(maml, params0, ts, pools, norm, keys, epochs=maml_cfg.epochs, eval_every=maml_cfg.eval_every,
-                    evaluate=ev)
+                    evaluate=ev, mesh=mesh)
     last = hist[-1]
     return {"status": "ok", "final_mse": last["test/after"], "final_rmse_deg": last.get("test/after_rmse_deg"),
             "before_mse": last["test/before"], "wall_s": time.perf_counter() - t, "history": hist}
 
 
 def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLConfig, data_cfg, key=None,
-          scenario: str = "new_users", bar_factory=None, log=print) -> list[dict]:
-    """Run every (decoder, N, K) not already in out/configs; write the CSV, Markdown table and plots."""
+          scenario: str = "new_users", bar_factory=None, log=print, devices: int = 1) -> list[dict]:
+    """Run every (decoder, N, K) not already in out/configs; write the CSV, Markdown table and plots.
+    `devices` > 1 splits each configuration's seeds over that many devices."""
     key = jax.random.PRNGKey(0) if key is None else key
+    mesh = personalize.seed_mesh(devices, seeds)
     (out / "configs").mkdir(parents=True, exist_ok=True)
     grid = list(itertools.product(decoders, ways, shots))
     todo = [g for g in grid if not (out / "configs" / f"{config_name(*g)}.json").exists()]
@@ -68,7 +70,7 @@ def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLCo
                 bar.set_postfix_str(name)
             cfg = dataclasses.replace(maml_cfg, n_way=n, k_shot=k)
             try:
-                rec = run_config(ts, split, st, meta, dec, cfg, seeds, key)
+                rec = run_config(ts, split, st, meta, dec, cfg, seeds, key, mesh)
             except (ValueError, MemoryError, jax.errors.JaxRuntimeError) as e:
                 rec = {"status": "N/A", "reason": f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"}
             rec |= {"decoder": dec, "ways": n, "shots": k, "seeds": seeds, "epochs": cfg.epochs}

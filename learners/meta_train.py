@@ -44,13 +44,14 @@ def make_evaluator(maml: MAML, ts, pools, norm, key, targets_in_rad: bool = True
 
 def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: int,
           evaluate: Callable | None = None, checkpointer: Checkpointer | None = None,
-          description: dict | None = None, progress: Callable | None = None):
+          description: dict | None = None, progress: Callable | None = None, mesh=None):
     """Run `epochs` outer epochs; returns (state with leading S, history: list of records).
 
     A record is written every `eval_every` epochs and at the end: epoch, the mean training metrics since
     the previous record (per seed), and `evaluate(params)`. With a checkpointer, a run whose directory
     holds a checkpoint of the same `description` resumes from it; a different description is an error.
-    progress(epoch, epochs, record_or_None) is called after every epoch.
+    progress(epoch, epochs, record_or_None) is called after every epoch. `mesh` (a
+    `learners.sharding.device_mesh`) splits the S seeds over its devices (S must divide by their number).
     """
     description = description or {}
     if checkpointer is not None and checkpointer.every % eval_every:
@@ -64,6 +65,11 @@ def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: i
         if saved != description:
             raise ValueError(f"{checkpointer.directory} holds a checkpoint of a different run ({saved}); "
                              f"resume with the same settings, or use another output directory")
+    if mesh is not None and mesh.devices.size > 1:
+        from learners.sharding import replicated, shard_batch
+
+        state, pools, norm, keys = shard_batch((state, pools, norm, keys), mesh)
+        ts = jax.device_put(ts, replicated(mesh))
     acc, n_acc = None, 0
     for epoch in range(start, epochs):
         epoch_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, epoch)

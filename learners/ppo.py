@@ -295,9 +295,10 @@ class PPO:
 
 
 def run_loop(learner, key: jax.Array, *, chunk: int = 10, progress_fn: Callable[[int, dict], None] | None = None,
-             checkpointer=None, description: dict | None = None):
+             checkpointer=None, description: dict | None = None, mesh=None):
     """Host loop of a PPO-family learner: jitted chunks of `chunk` iterations, `progress_fn(env_steps, metrics)`
     after each, a checkpoint every `checkpointer.every` iterations; resumes from the newest checkpoint found.
+    `mesh` (a `learners.sharding.device_mesh`, PPO only) splits the environments over its devices.
     Returns (state, history of per-chunk metrics)."""
     import numpy as np
 
@@ -308,9 +309,14 @@ def run_loop(learner, key: jax.Array, *, chunk: int = 10, progress_fn: Callable[
         if saved != description:
             raise ValueError(f"checkpoint in {checkpointer.directory} was made by {saved}, not {description}; "
                              "use another directory or delete it")
+    iterate = learner._iterate_jit
+    if mesh is not None and mesh.devices.size > 1:
+        from learners.sharding import ppo_over_devices
+
+        ts, iterate = ppo_over_devices(learner, ts, mesh)
     total = learner.num_updates
     while learner.updates_done(ts) < total:
-        ts, m = learner._iterate_jit(ts, min(chunk, total - learner.updates_done(ts)))
+        ts, m = iterate(ts, min(chunk, total - learner.updates_done(ts)))
         rec = {k: float(np.asarray(v)[-1]) for k, v in m.items()}
         history.append(rec)
         done = learner.updates_done(ts)

@@ -31,6 +31,12 @@ def main():
         out, _ = step(ts, 3)
         assert len(out.env_state.obs.sharding.device_set) == n
         print(f"ppo_{n}_devices {diff(out.params, ref.params):.3g}")
+    # the recipes' host loop with a mesh (exolab rl --devices 8)
+    from learners.ppo import run_loop
+
+    looped, _ = run_loop(ppo, jax.random.PRNGKey(0), chunk=3, mesh=device_mesh(8))
+    assert len(looped.env_state.obs.sharding.device_set) == 8
+    print(f"ppo_run_loop_8_devices {diff(looped.params, ref.params):.3g}")
     # MAML: an 8-task meta-batch split over 8 devices
     ts = sinusoid_tasks()
     maml = make_maml(CFG, mlp)
@@ -47,6 +53,16 @@ def main():
     out, _ = step(shard_batch(states, device_mesh(8)), ts, args[1], args[2], shard_batch(keys, device_mesh(8)))
     assert len(jax.tree.leaves(out.params)[0].sharding.device_set) == 8
     print(f"maml_seeds_8_devices {diff(out.params, ref.params):.3g}")
+    # the recipes' host loop with a mesh (exolab personalize/sweep --devices 8): 8 seeds, one per device
+    from learners.meta_train import train
+    from tests.test_maml import _pools
+
+    pools, norm = _pools(ts, 8)
+    p0 = jax.vmap(mlp_init)(keys)
+    ref, _ = train(maml, p0, ts, pools, norm, keys, epochs=2, eval_every=2)
+    out, _ = train(maml, p0, ts, pools, norm, keys, epochs=2, eval_every=2, mesh=device_mesh(8))
+    assert len(jax.tree.leaves(out.params)[0].sharding.device_set) == 8
+    print(f"meta_train_seeds_8_devices {diff(out.params, ref.params):.3g}")
 
 
 if __name__ == "__main__":

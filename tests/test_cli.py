@@ -56,3 +56,10 @@ def test_simulate_writes_table_plot_and_json(tmp_path, capsys):
 def test_simulate_rejects_unknown_model(capsys):
     assert main(["simulate", "--models", "exo4", "--no-render"]) == 2
     assert "choose from" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["personalize", "--seeds", "3", "--devices", "2"],
+                                  ["sweep", "--seeds", "3", "--devices", "2", "--small"]])
+def test_seeds_that_do_not_divide_over_devices_are_refused(argv, capsys, tmp_path):
+    assert main([*argv, "--out", str(tmp_path)]) == 2
+    assert "must be a positive multiple of --devices" in capsys.readouterr().err

@@ -28,7 +28,9 @@ def test_rl_cartpole_end_to_end(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv, msg", [(["--steps", "0"], "total_timesteps must be >= 1"),
-                                       (["--envs", "0"], "num_envs must be >= 1")])
+                                       (["--envs", "0"], "num_envs must be >= 1"),
+                                       (["--envs", "6", "--devices", "4"], "does not divide over 4 devices"),
+                                       (["--algo", "qppo", "--devices", "2"], "Q-PPO runs on one device")])
 def test_rl_bad_options(tmp_path, capsys, argv, msg):
     assert main(["rl", "--env", "cartpole", "--out", str(tmp_path), *argv]) == 2
     assert msg in capsys.readouterr().err

@@ -16,7 +16,8 @@ def test_sharded_results_equal_one_device():
                        text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     lines = dict(line.split() for line in r.stdout.splitlines() if line.count(" ") == 1)
-    assert set(lines) == {"ppo_8_devices", "maml_tasks_8_devices", "maml_seeds_8_devices"}
+    assert set(lines) == {"ppo_8_devices", "ppo_run_loop_8_devices", "maml_tasks_8_devices", "maml_seeds_8_devices",
+                          "meta_train_seeds_8_devices"}
     for name, d in lines.items():
         assert float(d) < 1e-5, (name, d)
 
