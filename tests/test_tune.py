@@ -141,3 +141,23 @@ def test_cli_rejects_a_bad_job_with_a_clear_error(capsys, tmp_path):
 
     assert main(["tune", "--robot", "elbow1", "--steps", "0", "--out", str(tmp_path)]) == 2
     assert "steps (0)" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot, files", [
+    ("exo3", ("loss_history.png", "step_responses.png")),
+    ("elbow1", ("loss_history.png", "interaction_torque.png", "torque_prediction.png", "payload_confusion.png",
+                "elbow_int8.h")),
+])
+def test_cli_tune_end_to_end(robot, files, tmp_path, capsys):
+    import json
+
+    from exolab.cli import main
+
+    assert main(["tune", "--robot", robot, "--steps", "3", "--tune-cycles", "1", "--out", str(tmp_path)]) == 0
+    r = json.loads((tmp_path / "results.json").read_text())
+    assert r["robot"] == robot and r["rows"]
+    assert all(np.isfinite(x.get("rms_interaction_nm", x.get("overshoot_pct"))) for x in r["rows"])
+    for f in ("summary.md", *files):
+        assert (tmp_path / f).stat().st_size > 0
+    assert "|" in capsys.readouterr().out
