@@ -86,7 +86,7 @@ def test_scenario_splits_are_disjoint_where_they_must_be(ds):
 
 
 def test_deterministic_from_the_key():
-    cfg = dataclasses.replace(myo.small_config(), n_users=2, n_reps=2)
+    cfg = dataclasses.replace(myo.small_config(), n_users=2, n_reps=1, n_sessions=1)
     a = myo.make_dataset(cfg, jax.random.PRNGKey(5))
     b = myo.make_dataset(cfg, jax.random.PRNGKey(5))
     c = myo.make_dataset(cfg, jax.random.PRNGKey(6))
