@@ -55,6 +55,8 @@ def _plot_torque(r: dict, path: pathlib.Path) -> pathlib.Path:
     for i, m in enumerate(payloads):
         ax = axes[i, 0]
         for name, tr in r["traces"].items():
+            if "LSTM" in name or "FMG" in name or "no feed-forward" in name:
+                continue  # within a few % of the curves shown (see the table)
             ax.plot(tr["t"][i, :n], tr["tau_int"][i, :n], lw=1, label=name)
         ax.set(ylabel="interaction torque (N·m)", title=f"payload {m:g} kg")
         ax.grid(alpha=0.3)
