@@ -56,7 +56,7 @@ def _plot_torque(r: dict, path: pathlib.Path) -> pathlib.Path:
         ax = axes[i, 0]
         for name, tr in r["traces"].items():
             if "LSTM" in name or "FMG" in name or "no feed-forward" in name:
-                continue  # within a few % of the curves shown (see the table)
+                continue  # keep the plot readable; the table has every variant
             ax.plot(tr["t"][i, :n], tr["tau_int"][i, :n], lw=1, label=name)
         ax.set(ylabel="interaction torque (N·m)", title=f"payload {m:g} kg")
         ax.grid(alpha=0.3)
