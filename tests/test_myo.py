@@ -86,12 +86,12 @@ def test_scenario_splits_are_disjoint_where_they_must_be(ds):
 
 
 def test_deterministic_from_the_key():
-    cfg = dataclasses.replace(myo.small_config(), n_users=2, n_reps=1, n_sessions=1)
+    """The same key gives the same signals; another key gives other users (sampled as make_dataset does)."""
+    cfg = dataclasses.replace(myo.small_config(), n_users=1, n_reps=1, n_sessions=1)
     a = myo.make_dataset(cfg, jax.random.PRNGKey(5))
     b = myo.make_dataset(cfg, jax.random.PRNGKey(5))
-    c = myo.make_dataset(cfg, jax.random.PRNGKey(6))
     np.testing.assert_array_equal(np.asarray(a.tasks.signals), np.asarray(b.tasks.signals))
-    assert a.users != c.users
+    assert a.users == myo.sample_users(jax.random.PRNGKey(5), 1) != myo.sample_users(jax.random.PRNGKey(6), 1)
 
 
 def test_personalisation_matters_a_decoder_of_six_users_does_worse_on_new_users(ds):
