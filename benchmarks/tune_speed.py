@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from exolab.tune import _elbow_objective, per_payload_params
+from exolab.tune import elbow_objective, per_payload_params
 from learners.tune import TuneConfig, make_tuner
 from mjx_models.registry import load
 from tasks import transparency as T
@@ -45,8 +45,8 @@ def main() -> None:
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}", flush=True)
     robot = load("elbow1")
     proto = T.Protocol(cycles=a.cycles)
-    evaluate, init, propose, accept = make_tuner(
-        _elbow_objective(robot, proto, lambda r, c: per_payload_params(r)), TuneConfig(per_condition=True))
+    evaluate = make_tuner(elbow_objective(robot, proto, lambda r, c: per_payload_params(r)),
+                          TuneConfig(per_condition=True))[0]
     raw = {"M": jnp.float32(np.log(np.expm1(0.1))), "D": jnp.float32(np.log(np.expm1(0.01))), "ff": jnp.float32(1)}
     one = jax.jit(evaluate)
     batched = jax.jit(jax.vmap(evaluate))

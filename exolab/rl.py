@@ -197,9 +197,8 @@ def run(cfg: RLRun, out, log: Callable[[str], None] = print, progress_factory=No
 
         mesh = device_mesh(cfg.devices)
         log(f"environments split over {cfg.devices} devices ({jax.devices()[0].device_kind})")
-    extra = {"mesh": mesh} if mesh is not None else {}
     ts, history = learner.run(key, chunk=max(1, cfg.ppo.num_updates // 50), checkpointer=ck,
-                              description=description, progress_fn=bar.update if bar else None, **extra)
+                              description=description, progress_fn=bar.update if bar else None, mesh=mesh)
     ts = ts.base if cfg.algo == "qppo" else ts
     train_s = time.perf_counter() - t0
     if bar:

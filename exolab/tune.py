@@ -74,7 +74,8 @@ def function_params(raw, payload_kg) -> tuple[E.AdmittanceParams, jax.Array]:
                                D=jax.nn.softplus(raw["D0"] + raw["D1"] * payload_kg)), raw["ff"])
 
 
-def _elbow_objective(robot, proto: T.Protocol, param_fn):
+def elbow_objective(robot, proto: T.Protocol, param_fn):
+    """The tuning objective on elbow1: param_fn(raw, cond) -> (AdmittanceParams, feed-forward gain)."""
     def objective(raw, cond):
         prm, ff = param_fn(raw, cond)
         return T.objective(T.rollout(robot, prm, cond, proto, ff_gain=ff), proto)
@@ -90,14 +91,14 @@ def tune_elbow(job: TuneJob, progress_factory=None, header="elbow_int8.h") -> di
     cfg = TuneConfig(steps=job.steps, lr=job.lr, chunk=max(1, min(10, job.steps)))
     hand = {"M": _inv_softplus(0.1), "D": _inv_softplus(0.01), "ff": 1.0}
     t0 = time.perf_counter()
-    per = tune(_elbow_objective(robot, proto, lambda r, c: per_payload_params(r)),
+    per = tune(elbow_objective(robot, proto, lambda r, c: per_payload_params(r)),
                {k: jnp.float32(v) for k, v in hand.items()}, T.conditions(job.payloads_kg),
                dataclasses.replace(cfg, per_condition=True), progress=_progress(progress_factory, "per payload", cfg))
     t_per = time.perf_counter() - t0
     # start from the hand-tuned line: M(0) = 0.1, M(1.1) = 0.199
     raw_fn = {"M0": hand["M"], "M1": (_inv_softplus(0.199) - hand["M"]) / 1.1, "D0": hand["D"], "D1": 0.0, "ff": 1.0}
     t0 = time.perf_counter()
-    fn = tune(_elbow_objective(robot, proto, lambda r, c: function_params(r, c["payload_kg"])),
+    fn = tune(elbow_objective(robot, proto, lambda r, c: function_params(r, c["payload_kg"])),
               {k: jnp.float32(v) for k, v in raw_fn.items()}, T.conditions(job.function_payloads_kg), cfg,
               progress=_progress(progress_factory, "M(m_p), D(m_p)", cfg))
     t_fn = time.perf_counter() - t0
