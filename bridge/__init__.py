@@ -1,1 +1,1 @@
-"""The thin numpy bridge to serial hardware (numpy + pyserial only); see DESIGN.md."""
+"""The thin bridge to hardware: numpy, pyserial and sockets only at run time (no jax, flax or optax)."""

@@ -232,6 +232,22 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bci(args: argparse.Namespace) -> int:
+    from exolab import bci
+
+    try:
+        job = bci.BCIJob(
+            data=args.data, subjects=args.subjects, window=args.window, decoders=tuple(args.decoders),
+            protocols=tuple(args.protocols), optimizers=tuple(args.optimizers), lrs=tuple(args.lrs),
+            epochs=args.epochs, batch=args.batch, exclude_rejected=not args.keep_rejected, seed=args.seed,
+            demo=not args.no_demo)
+        bci.run(job, pathlib.Path(args.out))
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def cmd_rl(args: argparse.Namespace) -> int:
     from exolab import rl
 
@@ -350,6 +366,35 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--tune-cycles", type=int, help="elbow1: flexion-extensions per tuning rollout (default: 2)")
     t.add_argument("--out", help="output folder (default: runs/tune_<robot>)")
     t.set_defaults(fn=cmd_tune)
+    b = sub.add_parser(
+        "bci",
+        help="EEG motor imagery: three decoders within- and cross-subject, then the EEG-driven robot demo",
+        description="Motor-imagery decoding on BCI Competition IV 2a (--data) or the embedded synthetic "
+        "generator: EEGNetv4, ASTGCN and the study's CNN-LSTM, trained with Adam/RAdam under cosine annealing "
+        "with best-on-validation parameters, evaluated within-subject (train T, test E) and leave-one-subject-out; "
+        "accuracy, macro F1, Cohen's kappa, confusion matrices, McNemar's test between decoders. Then the demo: "
+        "decoded windows become commands (left hand: turn left, right hand: turn right, feet: forward 0.5 m, "
+        "tongue: stop) sent as cmd_vel twists over loopback to the MJX diffdrive. Writes results.csv, "
+        "results.md, mcnemar.md, summary.json and plots to --out; a rerun resumes from its checkpoints.",
+    )
+    b.add_argument("--data", help="folder with A01T.gdf … A09E.gdf (or the .npz port) and A0xE.mat labels; "
+                   "default: the synthetic generator")
+    b.add_argument("--subjects", type=int, default=9, help="subjects 1..N (default: %(default)s)")
+    b.add_argument("--window", default="full", choices=("full", "mi"),
+                   help="full = the study's 6 s from trial start, mi = 2–6 s (default: %(default)s)")
+    b.add_argument("--decoders", type=_csv(str), default=["eegnet", "astgcn", "cnn_lstm"],
+                   help="comma-separated (default: eegnet,astgcn,cnn_lstm)")
+    b.add_argument("--protocols", type=_csv(str), default=["within", "cross"],
+                   help="comma-separated: within, cross (default: both)")
+    b.add_argument("--optimizers", type=_csv(str), default=["adam"], help="adam, radam (default: adam)")
+    b.add_argument("--lrs", type=_csv(float), default=[1e-3], help="learning rates (default: 1e-3)")
+    b.add_argument("--epochs", type=int, default=300, help="epochs per training (default: %(default)s)")
+    b.add_argument("--batch", type=int, default=64, help="minibatch size (default: %(default)s)")
+    b.add_argument("--keep-rejected", action="store_true", help="keep the trials the experts marked as artefacts")
+    b.add_argument("--no-demo", action="store_true", help="skip the EEG-driven robot demo")
+    b.add_argument("--seed", type=int, default=0, help="PRNG seed and synthetic-data seed (default: %(default)s)")
+    b.add_argument("--out", default="runs/bci", help="output folder (default: %(default)s)")
+    b.set_defaults(fn=cmd_bci)
     s = sub.add_parser(
         "simulate",
         help="simulate every robot with a scripted controller, print a summary table, write plots",

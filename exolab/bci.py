@@ -1,0 +1,190 @@
+"""`exolab bci`: motor-imagery decoding evaluated within- and cross-subject, then the EEG-driven robot demo.
+
+Data: BCI Competition IV 2a from `--data DIR` (see `tasks.eeg.DATA_HELP`), or the embedded synthetic
+generator (`tasks.eeg_synth`). Trials are band-passed and notched per window (`tasks.eeg_preprocess`);
+each fold is standardised with its own training trials. For every protocol × decoder × optimiser ×
+learning rate: training curves, best-on-validation parameters, test accuracy / macro F1 / Cohen's κ per
+fold, confusion matrix; McNemar's test between every pair of decoders on the same test trials.
+
+Writes to `out`: results.csv (one row per fold), results.md (mean ± SD over folds), mcnemar.md,
+summary.json, curves_<protocol>.png, confusion_<protocol>.png, and (with the demo) demo_path.png,
+demo.json. Checkpoints under out/checkpoints make a rerun resume (a finished configuration is not
+retrained).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import itertools
+import json
+import pathlib
+import time
+import zlib
+
+import jax
+import numpy as np
+from tqdm.auto import tqdm
+
+from learners import classification_metrics as CM
+from learners import eeg_train as ET
+from learners.export import atomic_write, jsonable
+from learners.networks.eeg_decoders import NAMES as DECODERS
+from tasks import eeg as EEG
+from tasks import eeg_preprocess as PP
+from tasks import eeg_splits as SP
+from tasks import eeg_synth
+
+PROTOCOLS = ("within", "cross")
+WINDOWS = {"full": EEG.WINDOW_FULL_S, "mi": EEG.WINDOW_MI_S}
+
+
+@dataclasses.dataclass(frozen=True)
+class BCIJob:
+    data: str | None = None  # folder of BCI IV 2a files; None = synthetic
+    subjects: int = 9
+    window: str = "full"  # "full" = the study's 6 s from trial start, "mi" = 2–6 s
+    decoders: tuple[str, ...] = DECODERS
+    protocols: tuple[str, ...] = PROTOCOLS
+    optimizers: tuple[str, ...] = ("adam",)
+    lrs: tuple[float, ...] = (1e-3,)
+    epochs: int = 300
+    batch: int = 64
+    exclude_rejected: bool = True
+    seed: int = 0
+    fold_mode: str | None = None
+    demo: bool = True
+    demo_trials: int = 12
+
+    def __post_init__(self):
+        bad = [d for d in self.decoders if d not in DECODERS]
+        if bad:
+            raise ValueError(f"unknown decoder(s) {bad}; choose from {', '.join(DECODERS)}")
+        bad = [p for p in self.protocols if p not in PROTOCOLS]
+        if bad:
+            raise ValueError(f"unknown protocol(s) {bad}; choose from {', '.join(PROTOCOLS)}")
+        if self.window not in WINDOWS:
+            raise ValueError(f"window must be one of {tuple(WINDOWS)}, got {self.window!r}")
+        if not 1 <= self.subjects <= 9:
+            raise ValueError(f"subjects must be 1..9 (the dataset has 9), got {self.subjects}")
+        if "cross" in self.protocols and self.subjects < 3:
+            raise ValueError("the cross-subject protocol needs ≥ 3 subjects (train, validation, test)")
+        for o in self.optimizers:
+            ET.TrainConfig(optimizer=o)  # validates
+
+
+def load_trials(job: BCIJob, progress: bool = True) -> EEG.Trials:
+    """All sessions of subjects 1..job.subjects, cut to the job's window (µV, unfiltered)."""
+    parts = []
+    todo = [(s, ss) for s in range(1, job.subjects + 1) for ss in (0, 1)]
+    for s, ss in tqdm(todo, desc="EEG sessions", disable=not progress, leave=False):
+        rec = (EEG.load_bciiv2a(job.data, s, ss) if job.data else eeg_synth.recording(job.seed, s, ss))
+        parts.append(EEG.trials(rec, WINDOWS[job.window], exclude_rejected=job.exclude_rejected))
+    return EEG.Trials.concat(parts)
+
+
+def folds_for(protocol: str, t: EEG.Trials, seed: int) -> list[SP.Fold]:
+    folds = SP.within_subject(t, seed=seed) if protocol == "within" else SP.leave_one_subject_out(t)
+    SP.check_no_leakage(t, folds, cross_subject=protocol == "cross")
+    return folds
+
+
+def _write_csv(path: pathlib.Path, rows: list[dict]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write(path, buf.getvalue().encode())
+
+
+def results_table(rows: list[dict], source: str) -> str:
+    lines = [f"Test-set metrics on {source}, mean ± SD over folds (within: one fold per subject, train/val on "
+             "session T, test on session E; cross: leave-one-subject-out). Chance = 25 %, κ = 0.", "",
+             "| protocol | decoder | optimiser | lr | accuracy (%) | macro F1 | κ | best epoch |",
+             "|---|---|---|---|---|---|---|---|"]
+    key = lambda r: (r["protocol"], r["decoder"], r["optimizer"], r["lr"])  # noqa: E731
+    for k, grp in itertools.groupby(sorted(rows, key=key), key=key):
+        g = list(grp)
+        m = {c: np.array([r[c] for r in g]) for c in ("accuracy", "macro_f1", "kappa", "best_epoch")}
+        lines.append(f"| {k[0]} | {k[1]} | {k[2]} | {k[3]:g} | {100 * m['accuracy'].mean():.1f} ± "
+                     f"{100 * m['accuracy'].std():.1f} | {m['macro_f1'].mean():.3f} | {m['kappa'].mean():.3f} ± "
+                     f"{m['kappa'].std():.3f} | {m['best_epoch'].mean():.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def mcnemar_table(preds: dict, y_test: dict) -> tuple[str, list[dict]]:
+    """Every pair of decoders with the same protocol, optimiser and lr, on the pooled test trials."""
+    out, lines = [], ["| protocol | optimiser | lr | A | B | A right, B wrong | A wrong, B right | p (exact) |",
+                      "|---|---|---|---|---|---|---|---|"]
+    groups = sorted({(p, o, lr) for p, _, o, lr in preds})
+    for p, o, lr in groups:
+        names = [d for (pp, d, oo, ll) in preds if (pp, oo, ll) == (p, o, lr)]
+        for a, b in itertools.combinations(names, 2):
+            r = CM.mcnemar(y_test[p], preds[(p, a, o, lr)], preds[(p, b, o, lr)])
+            out.append({"protocol": p, "optimizer": o, "lr": lr, "a": a, "b": b, **r})
+            lines.append(f"| {p} | {o} | {lr:g} | {a} | {b} | {r['a_only']} | {r['b_only']} | {r['p']:.3g} |")
+    return "\n".join(lines) + "\n", out
+
+
+def run(job: BCIJob, out: pathlib.Path, progress: bool = True) -> dict:
+    from exolab import bci_plots
+
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    t = load_trials(job, progress)
+    x = PP.filter_trials(t.x)
+    source = f"BCI IV 2a ({job.data})" if job.data else f"the synthetic generator (seed {job.seed})"
+    print(f"{len(t)} trials ({job.subjects} subjects × 2 sessions, rejected trials "
+          f"{'excluded' if job.exclude_rejected else 'kept'}), window {WINDOWS[job.window]} s, {source}")
+    rows, preds, y_test, fitted_all, confusions = [], {}, {}, {}, {}
+    key = jax.random.PRNGKey(job.seed)
+    for protocol in job.protocols:
+        folds = folds_for(protocol, t, job.seed)
+        st = SP.stack(folds, job.batch)
+        test_idx = np.concatenate([f.test for f in folds])
+        y_test[protocol] = t.y[test_idx]
+        for name, opt, lr in itertools.product(job.decoders, job.optimizers, job.lrs):
+            cfg = ET.TrainConfig(optimizer=opt, lr=lr, epochs=job.epochs, batch=job.batch)
+            tag = f"{protocol}_{name}_{opt}_{lr:g}"
+            fitted = ET.fit(name, x, t.y, st, cfg, jax.random.fold_in(key, zlib.crc32(tag.encode()) % 2**31),
+                            fold_mode=job.fold_mode, checkpoint_dir=out / "checkpoints" / tag, progress=progress)
+            pred = ET.predict(fitted, x, st["test"], cfg)
+            pooled = []
+            for i, f in enumerate(folds):
+                p_i = pred[i][st["test_mask"][i]]
+                pooled.append(p_i)
+                rows.append({"protocol": protocol, "decoder": name, "optimizer": opt, "lr": lr, "fold": f.name,
+                             **CM.summary(t.y[f.test], p_i, 4), "best_epoch": int(fitted.best_epoch[i]),
+                             "n_train": int(f.train.size), "n_val": int(f.val.size), "n_test": int(f.test.size)})
+            preds[(protocol, name, opt, lr)] = np.concatenate(pooled)
+            confusions[(protocol, name, opt, lr)] = CM.confusion(y_test[protocol], preds[(protocol, name, opt, lr)], 4)
+            fitted_all[(protocol, name, opt, lr)] = (fitted, cfg, folds)
+            acc = np.mean([r["accuracy"] for r in rows[-len(folds):]])
+            print(f"  {protocol:6s} {name:8s} {opt:5s} lr={lr:g}: test accuracy {100 * acc:.1f} %")
+    table = results_table(rows, source)
+    mc_md, mc_rows = mcnemar_table(preds, y_test)
+    _write_csv(out / "results.csv", rows)
+    atomic_write(out / "results.md", table.encode())
+    atomic_write(out / "mcnemar.md", mc_md.encode())
+    for protocol in job.protocols:
+        sel = {k[1:]: v for k, v in fitted_all.items() if k[0] == protocol}
+        bci_plots.curves(out / f"curves_{protocol}.png", {k: v[0].curves for k, v in sel.items()}, protocol)
+        bci_plots.confusions(out / f"confusion_{protocol}.png",
+                             {k[1:]: v for k, v in confusions.items() if k[0] == protocol}, protocol)
+    summary = {"job": dataclasses.asdict(job), "n_trials": len(t), "results": rows, "mcnemar": mc_rows,
+               "confusion": {"/".join(map(str, k)): v for k, v in confusions.items()}}
+    print("\n" + table + "\nMcNemar's test (pooled test trials):\n" + mc_md)
+    if job.demo:
+        from exolab import bci_demo
+
+        protocol = "within" if "within" in job.protocols else job.protocols[0]
+        best = max((k for k in fitted_all if k[0] == protocol),
+                   key=lambda k: np.mean([r["accuracy"] for r in rows if (r["protocol"], r["decoder"],
+                                                                         r["optimizer"], r["lr"]) == k]))
+        fitted, cfg, folds = fitted_all[best]
+        summary["demo"] = bci_demo.run(fitted, 0, t.select(folds[0].test[: job.demo_trials]), out)
+    summary["wall_s"] = time.perf_counter() - t0
+    atomic_write(out / "summary.json", json.dumps(jsonable(summary), indent=1).encode())
+    print(f"wrote {out} in {summary['wall_s']:.0f} s")
+    return summary

@@ -1,0 +1,94 @@
+"""Evaluation protocols over pooled `Trials`, as index arrays; nothing here looks at signal values.
+
+- `within_subject`: per subject, train and validate on session T (a stratified 80/20 split), test on
+  session E — the competition's protocol.
+- `leave_one_subject_out`: per test subject s, test on all of s's trials; validate on one other subject
+  (the next in order), train on the remaining subjects. The test subject is in neither training nor
+  validation data, so model selection never sees it.
+
+`stack(folds)` pads the folds to common sizes for `vmap`: each index array is filled up with repeats of its
+own entries and a mask marks the real ones, so a padded batch never touches another split's trials.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from tasks.eeg import Trials
+
+
+@dataclasses.dataclass(frozen=True)
+class Fold:
+    name: str
+    train: np.ndarray
+    val: np.ndarray
+    test: np.ndarray
+
+
+def _stratified_split(rng, idx, y, val_frac):
+    val = []
+    for c in np.unique(y[idx]):
+        members = rng.permutation(idx[y[idx] == c])
+        val.append(members[: int(round(val_frac * members.size))])
+    val = np.sort(np.concatenate(val))
+    return np.setdiff1d(idx, val), val
+
+
+def within_subject(t: Trials, val_frac: float = 0.2, seed: int = 0) -> list[Fold]:
+    rng = np.random.default_rng(seed)
+    folds = []
+    for s in np.unique(t.subject):
+        train_pool = np.flatnonzero((t.subject == s) & (t.session == 0))
+        test = np.flatnonzero((t.subject == s) & (t.session == 1))
+        if train_pool.size == 0 or test.size == 0:
+            raise ValueError(f"subject {s}: within-subject evaluation needs both sessions (T and E)")
+        train, val = _stratified_split(rng, train_pool, t.y, val_frac)
+        folds.append(Fold(f"S{s}", train, val, test))
+    return folds
+
+
+def leave_one_subject_out(t: Trials) -> list[Fold]:
+    subjects = np.unique(t.subject)
+    if subjects.size < 3:
+        raise ValueError(f"leave-one-subject-out needs ≥ 3 subjects (train, validation, test), got {subjects.size}")
+    folds = []
+    for i, s in enumerate(subjects):
+        v = subjects[(i + 1) % subjects.size]
+        folds.append(Fold(f"S{s}", np.flatnonzero((t.subject != s) & (t.subject != v)),
+                          np.flatnonzero(t.subject == v), np.flatnonzero(t.subject == s)))
+    return folds
+
+
+def check_no_leakage(t: Trials, folds: list[Fold], cross_subject: bool) -> None:
+    """Raise if a fold shares a trial (or, cross-subject, a subject) between training/validation and test."""
+    for f in folds:
+        for a, b, what in ((f.train, f.test, "train/test"), (f.val, f.test, "validation/test"),
+                           (f.train, f.val, "train/validation")):
+            if np.intersect1d(a, b).size:
+                raise AssertionError(f"fold {f.name}: {what} share trials")
+        if cross_subject and np.isin(t.subject[f.test], t.subject[np.concatenate([f.train, f.val])]).any():
+            raise AssertionError(f"fold {f.name}: the test subject is in the training or validation data")
+
+
+def _pad(idx: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    reps = np.resize(idx, n)
+    mask = np.arange(n) < idx.size
+    return reps, mask
+
+
+def stack(folds: list[Fold], batch: int) -> dict[str, np.ndarray]:
+    """Index arrays (F, n_split) and masks; training padded to a whole number of batches."""
+    out = {}
+    for split in ("train", "val", "test"):
+        arrays = [getattr(f, split) for f in folds]
+        n = max(a.size for a in arrays)
+        if split == "train":
+            if n < batch:
+                raise ValueError(f"a fold has {n} training trials, fewer than the batch size {batch}")
+            n = -(-n // batch) * batch
+        padded = [_pad(a, n) for a in arrays]
+        out[split] = np.stack([p[0] for p in padded])
+        out[f"{split}_mask"] = np.stack([p[1] for p in padded])
+    return out
