@@ -20,6 +20,8 @@ constraints after an update (identity for the others).
 
 from __future__ import annotations
 
+from typing import Any
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -159,6 +161,7 @@ class CNNLSTM(nn.Module):
     stride: int = 4
     units: int = 30
     dropout: float = 0.5
+    lstm_dtype: Any = jnp.float32  # the LSTM carry's dtype (float64 for gradient checks)
 
     @nn.compact
     def __call__(self, x, train: bool = False):
@@ -167,7 +170,7 @@ class CNNLSTM(nn.Module):
         h = nn.BatchNorm(use_running_average=not train, **_BN)(nn.Dropout(self.dropout, deterministic=not train)(h))
         h = nn.max_pool(h, (4,), (4,))
         for i in range(2):
-            h = nn.RNN(nn.OptimizedLSTMCell(self.units), name=f"lstm{i}")(h)
+            h = nn.RNN(nn.OptimizedLSTMCell(self.units, param_dtype=self.lstm_dtype), name=f"lstm{i}")(h)
             h = nn.Dropout(self.dropout, deterministic=not train)(h)
             h = nn.BatchNorm(use_running_average=not train, **_BN)(h)
         return nn.Dense(self.n_classes)(h.reshape(h.shape[0], -1))

@@ -1,0 +1,113 @@
+"""EEG decoders (shapes, no NaN, jitted, gradients vs finite differences), metrics, and a tiny training run."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from learners import classification_metrics as CM
+from learners import eeg_train as ET
+from learners.networks.eeg_decoders import NAMES, make_decoder, max_norm, n_params
+from tasks import eeg as EEG
+from tasks import eeg_preprocess as PP
+from tasks import eeg_splits as SP
+from tasks import eeg_synth
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_decoder_shapes_train_and_eval(name):
+    x = jax.random.normal(jax.random.PRNGKey(0), (3, 22, 500))
+    model = make_decoder(name)
+    v = model.init({"params": jax.random.PRNGKey(1), "dropout": jax.random.PRNGKey(2)}, x, train=False)
+    out = jax.jit(lambda v, x: model.apply(v, x, train=False))(v, x)
+    assert out.shape == (3, 4) and bool(jnp.isfinite(out).all())
+    out_t, upd = model.apply(v, x, train=True, rngs={"dropout": jax.random.PRNGKey(3)}, mutable=["batch_stats"])
+    assert out_t.shape == (3, 4) and "batch_stats" in upd
+    assert n_params(v["params"]) > 1000
+
+
+def test_eegnet_published_sizes_and_max_norm():
+    v = make_decoder("eegnet").init(jax.random.PRNGKey(0), jnp.zeros((1, 22, 1000)))["params"]
+    assert v["Conv_0"]["kernel"].shape == (1, 64, 1, 8)  # F1 = 8 temporal filters of 64 samples
+    assert v["depthwise"]["kernel"].shape == (22, 8, 2)  # D = 2 spatial filters per temporal filter
+    assert v["Conv_2"]["kernel"].shape == (1, 1, 16, 16)  # F2 = 16 pointwise
+    big = jax.tree.map(lambda a: a * 100.0, v)
+    c = max_norm("eegnet", big)
+    assert float(jnp.linalg.norm(c["depthwise"]["kernel"], axis=0).max()) <= 1.0 + 1e-5
+    assert float(jnp.linalg.norm(c["dense"]["kernel"], axis=0).max()) <= 0.25 + 1e-5
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_gradient_matches_finite_differences(name):
+    """Directional derivative of the eval-mode loss vs a central difference, in float64."""
+    with jax.enable_x64(True):
+        x = jax.random.normal(jax.random.PRNGKey(0), (2, 22, 300), jnp.float64)
+        y = jnp.array([1, 3])
+        model = make_decoder(name, dropout=0.0, **({"lstm_dtype": jnp.float64} if name == "cnn_lstm" else {}))
+        v = jax.tree.map(lambda a: a.astype(jnp.float64), model.init(jax.random.PRNGKey(1), x, train=False))
+
+        def loss(p):
+            lg = model.apply({**v, "params": p}, x, train=False)
+            return -jnp.mean(jax.nn.log_softmax(lg)[jnp.arange(2), y])
+
+        p = v["params"]
+        leaves, tree = jax.tree.flatten(p)
+        keys = jax.random.split(jax.random.PRNGKey(2), len(leaves))
+        d = jax.tree.unflatten(tree, [jax.random.normal(k, a.shape, jnp.float64) for a, k in zip(leaves, keys,
+                                                                                               strict=True)])
+        g = jax.grad(loss)(p)
+        analytic = sum(float(jnp.vdot(a, b)) for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(d), strict=True))
+        eps = 1e-6
+        shift = lambda s: jax.tree.map(lambda a, b: a + s * eps * b, p, d)  # noqa: E731
+        numeric = (float(loss(shift(1))) - float(loss(shift(-1)))) / (2 * eps)
+    assert abs(analytic - numeric) <= 1e-3 * abs(numeric) + 1e-6, (analytic, numeric)
+
+
+def test_metrics_known_values():
+    y = np.array([0, 0, 1, 1, 2, 2, 3, 3])
+    assert CM.accuracy(y, y) == 1.0 and CM.cohen_kappa(y, y, 4) == pytest.approx(1.0)
+    assert CM.macro_f1(y, y, 4) == pytest.approx(1.0)
+    p = np.array([0, 1, 1, 1, 2, 2, 3, 0])
+    assert CM.accuracy(y, p) == 0.75
+    # p_o = 0.75, p_e = (2·2 + 2·3 + 2·2 + 2·1)/64 = 16/64 → κ = (0.75 − 0.25)/0.75
+    assert CM.cohen_kappa(y, p, 4) == pytest.approx(2 / 3)
+    assert CM.macro_f1(y, p, 4) == pytest.approx(np.mean([0.5, 0.8, 1.0, 2 / 3]))  # 2·tp / (n_pred + n_true)
+    assert CM.confusion(y, p, 4).sum() == 8 and CM.confusion(y, p, 4)[0, 1] == 1
+    r = CM.mcnemar(np.zeros(20, int), np.r_[np.zeros(10), np.ones(10)], np.ones(20))  # A right 10×, B never
+    assert (r["a_only"], r["b_only"]) == (10, 0) and r["p"] == pytest.approx(2 * 0.5**10)
+    assert CM.mcnemar(y, y, y)["p"] == 1.0
+
+
+@pytest.fixture(scope="module")
+def two_subjects():
+    t = EEG.Trials.concat([EEG.trials(eeg_synth.recording(0, s, ss), EEG.WINDOW_MI_S, exclude_rejected=True)
+                           for s in (1, 7) for ss in (0, 1)])  # two of the clearer synthetic subjects
+    return t, PP.filter_trials(t.x)
+
+
+def test_training_learns_and_keeps_best(two_subjects, tmp_path):
+    """The CNN-LSTM on two synthetic subjects (within-subject, 8 epochs) beats chance clearly on held-out session E."""
+    t, x = two_subjects
+    folds = SP.within_subject(t)
+    st = SP.stack(folds, 32)
+    cfg = ET.TrainConfig(epochs=8, batch=32)
+    fitted = ET.fit("cnn_lstm", x, t.y, st, cfg, jax.random.PRNGKey(0), checkpoint_dir=tmp_path, progress=False)
+    assert fitted.curves["val_acc"].shape == (2, 8)
+    best = fitted.curves["val_acc"][np.arange(2), fitted.best_epoch]
+    np.testing.assert_allclose(best, fitted.curves["val_acc"].max(1))
+    pred = ET.predict(fitted, x, st["test"], cfg)
+    acc = np.mean([CM.accuracy(t.y[f.test], pred[i][st["test_mask"][i]]) for i, f in enumerate(folds)])
+    assert acc > 0.4, acc
+    # a rerun resumes from the final checkpoint: nothing left to train, same parameters
+    again = ET.fit("cnn_lstm", x, t.y, st, cfg, jax.random.PRNGKey(0), checkpoint_dir=tmp_path, progress=False)
+    np.testing.assert_array_equal(again.best_epoch, fitted.best_epoch)
+    np.testing.assert_allclose(jax.tree.leaves(again.variables)[0], jax.tree.leaves(fitted.variables)[0])
+
+
+def test_bad_config_errors():
+    with pytest.raises(ValueError, match="adam"):
+        ET.TrainConfig(optimizer="sgd")
+    with pytest.raises(ValueError, match="unknown EEG decoder"):
+        make_decoder("eegnet2")
