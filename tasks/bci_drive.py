@@ -4,7 +4,8 @@ Commands: left hand → turn left 90°, right hand → turn right 90°, feet →
 `twists(command)` (n, 2) is the stream of (linear x m/s, angular z rad/s) set-points at the robot's control
 rate that carries out one command: forward at 0.2 m/s for 2.5 s, turn at π/4 rad/s for 2 s, stop = zero for
 1 s, each followed by 0.5 s of zero so the robot comes to rest. `VelocityController` turns a twist into wheel
-speeds: inverse kinematics plus a PI correction on the measured forward speed and yaw rate.
+speeds: inverse kinematics plus a PI correction on the measured forward speed and yaw rate; a zero twist
+brakes (wheel speeds 0, integral reset).
 `drive(robot, state, twists)` runs the jitted closed loop over a twist stream (`lax.scan`) and returns the
 path (n, 3) of (x, y, yaw).
 """
@@ -40,8 +41,8 @@ def twists(command: int, dt: float) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class VelocityController:
-    kp: float = 2.0  # (rad/s of wheel) per (m/s or rad/s) of error, on top of the kinematic feed-forward
-    ki: float = 4.0
+    kp: float = 6.0  # extra (m/s or rad/s) of command per unit of rate error, on top of the feed-forward
+    ki: float = 40.0
 
     def __call__(self, robot: DiffDrive, obs, twist, integral):
         """obs: the robot's observation; twist (2,); integral (2,) → wheel speeds (2,), new integral."""
@@ -52,7 +53,8 @@ class VelocityController:
         v, w = twist + self.kp * err + self.ki * integral
         r, half = c.wheel_radius_m, c.track_m / 2
         wheels = jnp.stack([(v - w * half) / r, (v + w * half) / r])
-        return wheels, integral
+        still = jnp.all(twist == 0)  # a zero twist brakes: wheels to zero, integral reset (no wind-up drift)
+        return jnp.where(still, 0.0, wheels), jnp.where(still, 0.0, integral)
 
 
 def pose(state) -> jax.Array:
