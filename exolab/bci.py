@@ -162,10 +162,10 @@ def run(job: BCIJob, out: pathlib.Path, progress: bool = True) -> dict:
             fitted_all[(protocol, name, opt, lr)] = (fitted, cfg, folds)
             acc = np.mean([r["accuracy"] for r in rows[-len(folds):]])
             print(f"  {protocol:6s} {name:8s} {opt:5s} lr={lr:g}: test accuracy {100 * acc:.1f} %")
+            _write_csv(out / "results.csv", rows)  # after every configuration: a long sweep shows progress
+            atomic_write(out / "results.md", results_table(rows, source).encode())
     table = results_table(rows, source)
     mc_md, mc_rows = mcnemar_table(preds, y_test)
-    _write_csv(out / "results.csv", rows)
-    atomic_write(out / "results.md", table.encode())
     atomic_write(out / "mcnemar.md", mc_md.encode())
     for protocol in job.protocols:
         sel = {k[1:]: v for k, v in fitted_all.items() if k[0] == protocol}
