@@ -87,13 +87,14 @@ def run(fitted: ET.Fitted, fold: int, trials: Trials, out) -> dict:
     moved = [{"command": BD.COMMANDS[c], "distance_m": float(np.linalg.norm(path[b1, :2] - path[b0, :2])),
               "turn_rad": float(np.angle(np.exp(1j * (path[b1, 2] - path[b0, 2]))))}
              for c, b0, b1 in zip(decoded, bounds[:-1], bounds[1:], strict=True)]
-    drive = BD.make_drive(robot)
+    step = BD.step_fn(robot)  # the robot node's compiled step, reused for the true commands' path
     state, integral = BD.start(robot)
-    ideal = [np.asarray(BD.pose(state))[None]]
+    ideal = [np.asarray(BD.pose(state))]
     for c in trials.y:
-        state, integral, p = drive(state, integral, jnp.asarray(BD.twists(int(c), dt)))
-        ideal.append(np.asarray(p))
-    ideal = np.concatenate(ideal)
+        for tw in BD.twists(int(c), dt):
+            state, integral = step(state, integral, jnp.asarray(tw))
+            ideal.append(np.asarray(BD.pose(state)))
+    ideal = np.array(ideal)
     bci_plots.demo_path(out / "demo_path.png", path, bounds, decoded, ideal, trials.y)
     fwd = [m["distance_m"] for m in moved if m["command"] == "forward"]
     turns = [abs(m["turn_rad"]) for m in moved if m["command"].startswith("turn")]
