@@ -104,6 +104,7 @@ def run(fitted: ET.Fitted, fold: int, trials: Trials, out) -> dict:
               "turn_deg_mean": float(np.degrees(np.mean(turns))) if turns else None}
     print(f"demo: {len(decoded)} windows, {100 * result['correct']:.0f} % decoded right, processing + inference "
           f"{np.median(result['latency_ms']):.1f} ms per window (median); {n_msgs} twist messages; forward "
-          f"moves {result['forward_m_mean'] or float('nan'):.3f} m, turns {result['turn_deg_mean'] or float('nan'):.1f}° "
+          f"moves {result['forward_m_mean'] or float('nan'):.3f} m, "
+          f"turns {result['turn_deg_mean'] or float('nan'):.1f}° "
           "(mean)")
     return result

@@ -119,6 +119,12 @@ def _xent(logits, y):
     return np.log(np.exp(z).sum(-1)) - np.take_along_axis(z, y[..., None], -1)[..., 0]
 
 
+def _where_folds(mask: np.ndarray, new, old):
+    """Per fold (leading axis), `new` where mask else `old`."""
+    m = jnp.asarray(mask)
+    return jax.tree.map(lambda a, b: jnp.where(m.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
+
+
 def _fit_stack(name, x, y, st, mean, std, config, key, n_classes, ckpt, progress, label):
     """Train the folds of `st` (leading axis k) together; returns (best variables, curves (epochs, 4, k),
     best epochs (k,))."""
@@ -161,8 +167,7 @@ def _fit_stack(name, x, y, st, mean, std, config, key, n_classes, ckpt, progress
         history.append(curves.tolist())
         score = va - 1e-3 * np.tanh(vl)  # accuracy first, lower loss breaks ties
         better = score > carry["best_score"]
-        pick = lambda new, old: jnp.where(jnp.asarray(better).reshape((-1,) + (1,) * (new.ndim - 1)), new, old)  # noqa: E731
-        carry = {"state": state, "best": jax.tree.map(pick, variables, carry["best"]),
+        carry = {"state": state, "best": _where_folds(better, variables, carry["best"]),
                  "best_score": np.where(better, score, carry["best_score"]),
                  "best_epoch": np.where(better, e, carry["best_epoch"]).astype(np.int32)}
         bar.set_postfix(train_acc=f"{curves[1].mean():.2f}", val_acc=f"{va.mean():.2f}")

@@ -10,7 +10,8 @@ constraints after an update (identity for the others).
   ELU → avg-pool 4 → dropout → separable conv (depthwise 1 × 16 + pointwise) → BN → ELU → avg-pool 8 →
   dropout → dense (max-norm 0.25).
 - `astgcn` (after Guo et al. 2019, attention-based spatial-temporal GCN): a temporal filter bank per
-  electrode with log-power pooling over 100 ms bins gives (B, N = 22 electrodes, T', F) band-power maps; two ASTGCN blocks —
+  electrode with log-power pooling over 100 ms bins gives (B, N = 22 electrodes, T', F) band-power maps; two
+  ASTGCN blocks —
   temporal attention, spatial attention, Chebyshev graph convolution (K = 3) on an adaptive adjacency (the
   montage's Gaussian-distance graph plus a learned softmax(ReLU(E₁E₂ᵀ)) term) gated by the spatial
   attention, a temporal conv, a residual and layer norm — then mean over time and a dense layer.
@@ -57,7 +58,6 @@ class EEGNet(nn.Module):
 
     @nn.compact
     def __call__(self, x, train: bool = False):
-        c = x.shape[1]
         x = x[..., None]  # (B, C, W, 1): electrodes as height, time as width
         x = nn.Conv(self.f1, (1, self.kernel), padding="SAME", use_bias=False)(x)
         x = nn.BatchNorm(use_running_average=not train, **_BN)(x)
