@@ -63,3 +63,16 @@ def test_simulate_rejects_unknown_model(capsys):
 def test_seeds_that_do_not_divide_over_devices_are_refused(argv, capsys, tmp_path):
     assert main([*argv, "--out", str(tmp_path)]) == 2
     assert "must be a positive multiple of --devices" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["bci", "--decoders", "eegnet,shallow"], "unknown decoder"),
+    (["bci", "--protocols", "within,session"], "unknown protocol"),
+    (["bci", "--subjects", "2"], "needs ≥ 3 subjects"),
+    (["bci", "--subjects", "12"], "1..9"),
+    (["bci", "--optimizers", "sgd"], "adam"),
+    (["bci", "--data", "/nonexistent/bciiv2a", "--subjects", "3"], "--data DIR"),
+])
+def test_bci_bad_input_is_refused_clearly(argv, message, capsys, tmp_path):
+    assert main([*argv, "--out", str(tmp_path / "bci")]) == 2
+    assert message in capsys.readouterr().err
