@@ -14,6 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from learners.classification_metrics import confusion
+
 HIDDEN = (128, 64)
 
 
@@ -68,13 +70,6 @@ def train(key, x, y, n_classes: int, epochs: int = 40, lr: float = 1e-3, batch: 
 
 def predict(params: list, x) -> np.ndarray:
     return np.asarray(jnp.argmax(logits(params, jnp.asarray(x, jnp.float32)), axis=-1))
-
-
-def confusion(y_true, y_pred, n_classes: int) -> np.ndarray:
-    """(n_classes, n_classes) counts, rows = true class."""
-    m = np.zeros((n_classes, n_classes), np.int64)
-    np.add.at(m, (np.asarray(y_true), np.asarray(y_pred)), 1)
-    return m
 
 
 def cross_validate(key, x, y, n_classes: int, folds: int = 5, **train_kw) -> dict:
