@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import pathlib
 
-import flax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -149,13 +148,14 @@ def _fit_stack(name, x, y, st, mean, std, config, key, n_classes, ckpt, progress
         idx = np.take_along_axis(st["train"], perm, 1).reshape(k, steps, config.batch)
         w = np.take_along_axis(st["train_mask"], perm, 1).reshape(k, steps, config.batch).astype(np.float32)
         keys = jax.random.split(jax.random.fold_in(k_train, 10**6 + e), steps * k).reshape(steps, k, -1)
-        loss_sum, correct = np.zeros(k), np.zeros(k)
+        losses, corrects = [], []
         state = carry["state"]
         for b in range(steps):
             state, ls, c = train_step(state, x, y, jnp.asarray(idx[:, b]), jnp.asarray(w[:, b]), mean, std,
                                       keys[b])
-            loss_sum += np.asarray(ls)
-            correct += np.asarray(c)
+            losses.append(ls)  # device arrays: one host transfer per epoch, not per minibatch
+            corrects.append(c)
+        loss_sum, correct = np.asarray(jnp.stack(losses).sum(0)), np.asarray(jnp.stack(corrects).sum(0))
         n = np.maximum(st["train_mask"].sum(1), 1)
         variables = _variables(state)
         lg = _eval_logits(logits_fn, variables, x, st["val"], mean, std, config.batch)
@@ -221,4 +221,4 @@ def predict(fitted: Fitted, x, idx: np.ndarray, config: TrainConfig, n_classes: 
 
 def unstack(tree, i: int):
     """Fold i's slice of a fold-stacked pytree (e.g. `Fitted.variables`)."""
-    return jax.tree.map(lambda a: a[i], flax.core.unfreeze(tree))
+    return jax.tree.map(lambda a: a[i], tree)
