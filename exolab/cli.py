@@ -248,6 +248,28 @@ def cmd_bci(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_gait(args: argparse.Namespace) -> int:
+    from exolab import gait
+
+    try:
+        job = gait.GaitJob(
+            data=args.data, fs=args.fs, train_walks=args.train_walks, test_walks=args.test_walks,
+            walk_s=args.walk_s, severity=args.severity, epochs=args.epochs, units=args.units,
+            sweep_units=tuple(args.sweep_units), min_hold=args.min_hold, stim_demo=not args.no_stim,
+            seed=args.seed, out=args.out)
+        summary = gait.run(job)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print((pathlib.Path(args.out) / "results.md").read_text())
+    if "stim_demo" in summary:
+        d = summary["stim_demo"]
+        print(f"stimulation demo on {d['recording']}: {d['commands']} commands to nodes 1/2 over TCP, "
+              f"{d['pulses']} pulses at 50 Hz, matches the schedule: {d['matches_schedule']}")
+    print(f"wrote {args.out} in {summary['wall_s']:.0f} s")
+    return 0
+
+
 def cmd_rl(args: argparse.Namespace) -> int:
     from exolab import rl
 
@@ -395,6 +417,39 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0, help="PRNG seed and synthetic-data seed (default: %(default)s)")
     b.add_argument("--out", default="runs/bci", help="output folder (default: %(default)s)")
     b.set_defaults(fn=cmd_bci)
+    g = sub.add_parser(
+        "gait",
+        help="gait-phase detection for the wearable stimulator: LSTM on synthetic and real walks, heel strikes",
+        description="The thesis's gait-phase LSTM (54 units over a 40-sample window of 8 features: both legs' "
+        "3-axis acceleration and magnitudes, rescaled to [-1, 1]; Adam 1e-3, batch 40, 80/20 split, learning "
+        "rate divided by 5 on a validation plateau down to 1e-4). Trains on synthetic walks (with U-turns, "
+        "irregular steps, shuffling and freezing) and, with --data, on gaitmap's two-foot walk and mobgap's "
+        "lower-back recordings; tests across recordings and subjects; scores accuracy and heel-strike "
+        "detection (precision/recall/F1 within ±50 ms, delays); streams the decisions to two simulated "
+        "stimulator nodes over TCP. Writes results.csv, results.md, summary.json and plots to --out.",
+    )
+    g.add_argument("--data", help="folder holding gaitmap_feet/ and mobgap_lab/ (e.g. ../shared/data); "
+                   "default: synthetic walks only")
+    g.add_argument("--fs", type=float, default=100.0, help="sampling rate every recording is resampled to, Hz "
+                   "(default: %(default)s)")
+    g.add_argument("--train-walks", type=int, default=6, help="synthetic training walks, one subject each "
+                   "(default: %(default)s)")
+    g.add_argument("--test-walks", type=int, default=3, help="synthetic test walks of other subjects "
+                   "(default: %(default)s)")
+    g.add_argument("--walk-s", type=float, default=90.0, help="length of each synthetic walk, s "
+                   "(default: %(default)s)")
+    g.add_argument("--severity", type=float, default=0.5, help="Parkinsonian gait severity of the synthetic "
+                   "walks, 0 = healthy … 1 (default: %(default)s)")
+    g.add_argument("--epochs", type=int, default=15, help="training epochs (default: %(default)s)")
+    g.add_argument("--units", type=int, default=54, help="LSTM units (default: %(default)s, the thesis's)")
+    g.add_argument("--sweep-units", type=_csv(int), default=[], help="also train these unit counts on "
+                   "synthetic → synthetic, e.g. 8,16,32,54,96 (the thesis's Figure 9)")
+    g.add_argument("--min-hold", type=int, default=2, help="samples a new class must hold before a switch "
+                   "counts as a heel strike (default: %(default)s)")
+    g.add_argument("--no-stim", action="store_true", help="skip the stimulation demo")
+    g.add_argument("--seed", type=int, default=0, help="PRNG and synthetic-data seed (default: %(default)s)")
+    g.add_argument("--out", default="runs/gait", help="output folder (default: %(default)s)")
+    g.set_defaults(fn=cmd_gait)
     s = sub.add_parser(
         "simulate",
         help="simulate every robot with a scripted controller, print a summary table, write plots",
