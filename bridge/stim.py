@@ -71,7 +71,8 @@ def schedule(pred: np.ndarray, fs: float, freq_hz: float = FREQ_HZ) -> list[np.n
     for n in range(2):
         a = np.r_[False, active[:, n], False].astype(np.int8)
         starts, ends = np.flatnonzero(np.diff(a) == 1), np.flatnonzero(np.diff(a) == -1)
-        trains = [np.arange(s / fs, e / fs, 1.0 / freq_hz) for s, e in zip(starts, ends, strict=True)]
+        counts = [int(np.ceil((e - s) * freq_hz / fs - 1e-9)) for s, e in zip(starts, ends, strict=True)]
+        trains = [s / fs + np.arange(c) / freq_hz for s, c in zip(starts, counts, strict=True)]
         out.append(np.concatenate(trains) if trains else np.zeros(0))
     return out
 

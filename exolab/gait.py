@@ -67,6 +67,10 @@ class Experiment:
 
 
 def _experiments(job: GaitJob) -> list[Experiment]:
+    if job.data is not None:
+        root = pathlib.Path(job.data)
+        if not (root / "gaitmap_feet").exists() and not (root / "mobgap_lab").exists():
+            raise FileNotFoundError(f"{root} holds neither gaitmap_feet/ nor mobgap_lab/; {gait.DATA_HELP}")
     synth_train = [gait_synth.walk(job.seed * 1000 + i, i, job.walk_s, job.severity, job.fs)
                    for i in range(job.train_walks)]
     synth_test = [gait_synth.walk(job.seed * 1000 + 500 + i, 100 + i, job.walk_s, job.severity, job.fs)
@@ -75,8 +79,6 @@ def _experiments(job: GaitJob) -> list[Experiment]:
     if job.data is None:
         return exps
     root = pathlib.Path(job.data)
-    if not (root / "gaitmap_feet").exists() and not (root / "mobgap_lab").exists():
-        raise FileNotFoundError(f"{root} holds neither gaitmap_feet/ nor mobgap_lab/; {gait.DATA_HELP}")
     if (root / "gaitmap_feet").exists():
         b1, b2 = gait.split_bouts(gait.resample(gait.load_gaitmap(root / "gaitmap_feet"), job.fs))
         exps[0].tests = synth_test + [b1, b2]
