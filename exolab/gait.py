@@ -114,9 +114,10 @@ def _fit(exp: Experiment, job: GaitJob, units: int, key):
     return gait_train.fit(x, y, cfg, key, desc=f"{exp.name} ({units} units)"), scaler, len(y)
 
 
-def _row(exp_name, test_name, units, n_train, r, sweep: bool = False) -> dict:
+def _row(exp_name, test_name, units, n_train, r, fitted, sweep: bool = False) -> dict:
     ev = r["events"]
     return {"train": exp_name, "test": test_name, "units": units, "sweep": sweep, "n_train": n_train,
+            "val_acc": float(fitted.curves["val_acc"][fitted.best_epoch]),
             "n_test": r["n_windows"], "accuracy": r["accuracy"], "precision": ev["precision"],
             "recall": ev["recall"], "f1": ev["f1"], "median_delay_ms": ev["median_delay_ms"],
             "n_heel_strikes": ev["n_reference"], "n_detected": ev["n_detected"]}
@@ -134,14 +135,16 @@ def _write_tables(out: pathlib.Path, rows: list[dict], job: GaitJob):
     atomic_write(out / "results.csv", buf.getvalue().encode())
     lines = [f"Gait-phase LSTM ({job.units} units, window {job.window} at {job.fs:g} Hz, {job.epochs} epochs). "
              f"Heel strikes: switches of the class stream (debounced over {job.min_hold} samples) within "
-             f"±{job.tol_s * 1000:.0f} ms of the reference.", "",
-             "| trained on | tested on | accuracy (%) | precision | recall | F1 | median delay (ms) | "
-             "heel strikes |", "|---|---|---|---|---|---|---|---|"]
+             f"±{job.tol_s * 1000:.0f} ms of the reference. Validation: the last 20 % of the training "
+             "recordings' windows (same recordings, same subjects).", "",
+             "| trained on | validation accuracy (%) | tested on | accuracy (%) | precision | recall | F1 | "
+             "median delay (ms) | heel strikes |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["sweep"]:
             continue
-        lines.append(f"| {r['train']} | {r['test']} | {100 * r['accuracy']:.1f} | {r['precision']:.2f} | "
-                     f"{r['recall']:.2f} | {r['f1']:.2f} | {r['median_delay_ms']:.0f} | {r['n_heel_strikes']} |")
+        lines.append(f"| {r['train']} | {100 * r['val_acc']:.1f} | {r['test']} | {100 * r['accuracy']:.1f} | "
+                     f"{r['precision']:.2f} | {r['recall']:.2f} | {r['f1']:.2f} | {r['median_delay_ms']:.0f} | "
+                     f"{r['n_heel_strikes']} |")
     sweep = [r for r in rows if r["sweep"]]
     if sweep:
         lines += ["", "Units sweep (synthetic test walks, mean):", "", "| LSTM units | accuracy (%) | heel-strike F1 |",
@@ -196,7 +199,7 @@ def run(job: GaitJob, progress: bool = True) -> dict:
         for rec in exp.tests:
             r = evaluate(fitted, scaler, rec, job.window, job.min_hold, job.tol_s)
             conf += r["confusion"]
-            rows.append(_row(exp.name, rec.name, job.units, n_train, r))
+            rows.append(_row(exp.name, rec.name, job.units, n_train, r, fitted))
             traces.append((exp.name, rec, r))
         gait_plots.confusion(out / f"confusion_{_slug(exp.name)}.png", conf, exp.name)
         gait_plots.curves(out / f"curves_{_slug(exp.name)}.png", fitted.curves, exp.name)
@@ -207,7 +210,7 @@ def run(job: GaitJob, progress: bool = True) -> dict:
         for rec in exp.tests:
             if rec.name.startswith("synthetic"):
                 r = evaluate(fitted, scaler, rec, job.window, job.min_hold, job.tol_s)
-                sweep.append(_row(exp.name, rec.name, int(units), n_train, r, sweep=True))
+                sweep.append(_row(exp.name, rec.name, int(units), n_train, r, fitted, sweep=True))
     if sweep:
         gait_plots.units_sweep(out / "units_sweep.png", sweep)
         rows += sweep
