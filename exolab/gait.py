@@ -216,7 +216,8 @@ def run(job: GaitJob, progress: bool = True) -> dict:
         rows += sweep
         _write_tables(out, rows, job)
     for exp_name, rec, r in _pick_traces(traces):
-        gait_plots.trace(out / f"trace_{_slug(exp_name)}.png", rec, r, f"{exp_name}: {rec.name}", job.min_hold)
+        gait_plots.trace(out / f"trace_{_slug(exp_name)}.png", rec, r, f"trained on {exp_name}, tested on {rec.name}",
+                         job.min_hold)
     gait_plots.delays(out / "delays.png", traces)
     summary = {"job": dataclasses.asdict(job), "results": rows}
     if job.stim_demo:
