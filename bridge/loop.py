@@ -1,0 +1,147 @@
+"""The exoskeleton's control loop on the host: sensors → decoder → PD + gravity compensation → safety → boards.
+
+Each tick (`step`, at `rate_hz`):
+1. read every encoder frame (angles, board-clock velocity) and every EMG frame waiting (ring buffer of the
+   decoder's window, e.g. 250 ms); kick the watchdog of each link that delivered;
+2. every `hop` new EMG samples (30 in the study), run the decoder on the window → joint reference (3,) deg,
+   timed: a decoder slower than `decoder_deadline_s` counts as late;
+3. pressure = Kp (q_ref − q) − Kd q̇ + gravity_fn(q) (the study's Kp = 32, Kd = 4.5, psi per rad and per rad/s);
+4. zero pressure while any link is silent past its timeout or the decoder was late; `safety.clamp` always;
+5. log the tick (`LoopLog.write` + `commit`, fsync'ed) and only then send the command: nothing acted on is
+   ever missing from the log.
+A lost board (`LinkLost`) or EMG stream (`StreamLost`) ends the loop: zero pressure is sent if the actuator
+link still works, the reason is logged, and `run` returns it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from bridge import boards, safety
+from bridge.log import LoopLog
+from bridge.trigno import StreamClient, StreamLost
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig:
+    rate_hz: float = 100.0
+    kp: float = 32.0
+    kd: float = 4.5
+    hop: int = 30  # EMG samples between decoder calls
+    window: int = 481  # EMG samples the decoder sees (250 ms at 1925.925 Hz)
+    emg_channels: tuple = ()  # which stream channels feed the decoder (empty = all)
+    decoder_deadline_s: float = 0.010
+    timeouts: tuple = (("encoders", 0.05), ("emg", 0.1))
+    limits: safety.Limits = safety.Limits()
+
+
+class ControlLoop:
+    def __init__(self, actuator: boards.BoardLink, encoders: boards.BoardLink, log: LoopLog,
+                 config: LoopConfig = LoopConfig(), emg: StreamClient | None = None,
+                 decoder: Callable[[np.ndarray], np.ndarray] | None = None,
+                 gravity_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+                 reference_deg: np.ndarray | None = None):
+        n_in = len(config.emg_channels) or (emg.channels if emg else 0)
+        want = getattr(decoder, "input_shape", None)
+        if decoder is not None and emg is None:
+            raise ValueError("a decoder needs an EMG stream (emg=StreamClient(...))")
+        if want is not None and tuple(want) != (config.window, n_in):
+            raise ValueError(f"the decoder expects windows of shape {tuple(want)} but the loop gives "
+                             f"({config.window}, {n_in}): set LoopConfig.window and emg_channels to match")
+        self.actuator, self.encoders, self.log, self.cfg = actuator, encoders, log, config
+        self.emg, self.decoder = emg, decoder
+        self.gravity_fn = gravity_fn or (lambda q: np.zeros(3))
+        self.q_ref = np.zeros(3) if reference_deg is None else np.asarray(reference_deg, float)
+        now = time.monotonic()
+        links = dict(config.timeouts) if emg is not None else {"encoders": dict(config.timeouts)["encoders"]}
+        self.watchdog = safety.Watchdog(links, now)
+        self.q = np.full(3, np.nan)
+        self.qd = np.zeros(3)
+        self._last_enc = None
+        self._emg_buf = np.zeros((config.window, n_in), np.float32)
+        self._emg_new = 0
+        self._late = False
+        self.ticks = 0
+
+    def _read_sensors(self, now: float) -> None:
+        for f in self.encoders.receive():
+            try:
+                kind, (counts, micros) = boards.parse(f.payload)
+            except ValueError:
+                continue
+            if kind != "encoders":
+                continue
+            q = boards.counts_to_deg(counts)
+            if self._last_enc is not None:
+                dt = ((micros - self._last_enc[1]) % 2**32) * 1e-6
+                if dt > 0:
+                    self.qd = (q - self._last_enc[0]) / dt
+            self._last_enc = (q, micros)
+            self.q = q
+            self.watchdog.kick("encoders", now)
+        if self.emg is not None:
+            x = self.emg.read()
+            if len(x):
+                if self.cfg.emg_channels:
+                    x = x[:, list(self.cfg.emg_channels)]
+                k = min(len(x), self.cfg.window)
+                self._emg_buf = np.concatenate([self._emg_buf[k:], x[-k:]])
+                self._emg_new += len(x)
+                self.watchdog.kick("emg", now)
+
+    def _decode(self) -> None:
+        if self.decoder is None or self._emg_new < self.cfg.hop:
+            return
+        self._emg_new = 0
+        t0 = time.perf_counter()
+        out = np.asarray(self.decoder(self._emg_buf), np.float64).reshape(-1)
+        self._late = time.perf_counter() - t0 > self.cfg.decoder_deadline_s
+        self.q_ref = out[-3:] if out.size >= 3 else self.q_ref
+
+    def step(self) -> dict:
+        now = time.monotonic()
+        self._read_sensors(now)
+        self._decode()
+        err = np.deg2rad(self.q_ref - self.q)
+        cmd = self.cfg.kp * err - self.cfg.kd * np.deg2rad(self.qd) + self.gravity_fn(self.q)
+        silent = self.watchdog.expired(now)
+        why = None
+        if silent:
+            cmd, why = np.zeros(3), f"silent: {', '.join(silent)}"
+        elif self._late:
+            cmd, why = np.zeros(3), "decoder late"
+        cmd, clamp_why = safety.clamp(cmd, self.q, self.qd, self.cfg.limits)
+        why = why or clamp_why
+        record = {"t": now, "tick": self.ticks, "q": self.q, "qd": self.qd, "q_ref": self.q_ref, "cmd": cmd,
+                  "safety": why}
+        self.log.write(record)
+        self.log.commit()
+        self.actuator.send(boards.pressure_payload(cmd))
+        self.actuator.receive()  # acknowledgements (counted by the decoder's stats)
+        self.ticks += 1
+        return record
+
+    def run(self, duration_s: float) -> str:
+        """Tick at `rate_hz` for `duration_s`; returns "done" or why the loop stopped."""
+        period = 1.0 / self.cfg.rate_hz
+        end = time.monotonic() + duration_s
+        next_t = time.monotonic()
+        try:
+            while time.monotonic() < end:
+                self.step()
+                next_t += period
+                time.sleep(max(0.0, next_t - time.monotonic()))
+            return "done"
+        except (boards.LinkLost, StreamLost) as e:
+            reason = f"stopped: {e}"
+            try:
+                self.actuator.send(boards.pressure_payload(np.zeros(3)))
+            except boards.LinkLost:
+                reason += " (actuator unreachable: its board's own timeout must vent)"
+            self.log.write({"t": time.monotonic(), "tick": self.ticks, "event": reason})
+            self.log.commit()
+            return reason

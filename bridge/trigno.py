@@ -1,0 +1,116 @@
+"""EMG / IMU stream client in the shape of the Delsys Trigno SDK's TCP data ports, and a simulated base station.
+
+The Trigno base station serves each data stream on its own TCP port as a continuous run of little-endian
+float32 values, one frame per sample period with a fixed number of channels (16 sensors):
+    EMG  port 50043: 16 float32 per frame (one per sensor, volts) at 1925.925 Hz
+    AUX  port 50044: 144 float32 per frame (9 IMU channels × 16 sensors) at 148.148 Hz
+`StreamClient(host, port, channels)` connects and `read()` returns every complete frame that has arrived as an
+(n, channels) float32 array (partial frames are kept for the next call); a connection that closes raises
+`StreamLost`; a stream whose byte count does not fit its frame size, or values that are not finite, are
+reported through `.bad_frames`. `SimulatedBase(port, channels, rate_hz, source)` is the device side: a
+thread that serves frames from `source(n) -> (n, channels)` at `rate_hz` to one client.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+EMG_PORT, AUX_PORT = 50043, 50044
+EMG_HZ, AUX_HZ = 1925.925, 148.148
+EMG_CHANNELS, AUX_CHANNELS = 16, 144
+
+
+class StreamLost(ConnectionError):
+    pass
+
+
+class StreamClient:
+    def __init__(self, host: str, port: int, channels: int = EMG_CHANNELS, timeout_s: float = 2.0):
+        if channels < 1:
+            raise ValueError(f"channels must be ≥ 1, got {channels}")
+        try:
+            self._sock = socket.create_connection((host, port), timeout=timeout_s)
+        except OSError as e:
+            raise StreamLost(f"cannot connect to the Trigno stream at {host}:{port} ({e}); is the base station "
+                             f"on and its SDK server started?") from e
+        self._sock.setblocking(False)
+        self.channels = channels
+        self._frame = 4 * channels
+        self._buf = bytearray()
+        self.frames = 0
+        self.bad_frames = 0
+
+    def read(self) -> np.ndarray:
+        while True:
+            try:
+                chunk = self._sock.recv(1 << 16)
+            except BlockingIOError:
+                break
+            except OSError as e:
+                raise StreamLost(f"the Trigno stream failed: {e}") from e
+            if not chunk:
+                raise StreamLost("the Trigno stream closed the connection")
+            self._buf += chunk
+        n = len(self._buf) // self._frame
+        if not n:
+            return np.zeros((0, self.channels), np.float32)
+        x = np.frombuffer(bytes(self._buf[: n * self._frame]), "<f4").reshape(n, self.channels).copy()
+        del self._buf[: n * self._frame]
+        bad = ~np.isfinite(x).all(axis=1)
+        self.bad_frames += int(bad.sum())
+        self.frames += n
+        return x
+
+    def close(self) -> None:
+        self._sock.close()
+
+
+class SimulatedBase:
+    """Serve `source(n)` frames (n, channels) at `rate_hz` on 127.0.0.1:port (0 = any free port)."""
+
+    def __init__(self, source: Callable[[int], np.ndarray], channels: int = EMG_CHANNELS,
+                 rate_hz: float = EMG_HZ, port: int = 0):
+        self._server = socket.create_server(("127.0.0.1", port))
+        self.port = self._server.getsockname()[1]
+        self.source, self.channels, self.rate_hz = source, channels, rate_hz
+        self._stalled, self._alive = False, True
+        self._extra = b""
+        threading.Thread(target=self._run, daemon=True).start()
+
+    def _run(self) -> None:
+        try:
+            conn, _ = self._server.accept()
+        except OSError:
+            return
+        self._conn = conn
+        t0, sent = time.monotonic(), 0
+        while self._alive:
+            due = int((time.monotonic() - t0) * self.rate_hz) - sent
+            if due > 0 and not self._stalled:
+                x = np.asarray(self.source(due), "<f4").reshape(due, self.channels)
+                try:
+                    conn.sendall(self._extra + x.tobytes())
+                except OSError:
+                    return
+                self._extra = b""
+                sent += due
+            elif self._stalled:
+                t0, sent = time.monotonic(), 0
+            time.sleep(0.002)
+        conn.close()
+
+    def inject(self, raw: bytes) -> None:
+        """Send raw bytes before the next frames (e.g. a stray partial frame that shifts the stream)."""
+        self._extra += raw
+
+    def stall(self, stalled: bool = True) -> None:
+        self._stalled = stalled
+
+    def close(self) -> None:
+        self._alive = False
+        self._server.close()

@@ -1,0 +1,165 @@
+"""The host control loop against simulated boards (pty) and a simulated Trigno stream (TCP): it tracks a
+reference, goes to zero pressure when a link stalls or the decoder is late, stops safely when a board is
+unplugged, and its log survives a SIGKILL with every command it sent."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from bridge import boards, log, trigno
+from bridge.loop import ControlLoop, LoopConfig
+
+
+class Plant:
+    """Joints that move at 10 deg/s per psi (a stand-in for the arm; the loop only sees its encoders)."""
+
+    def __init__(self, board: boards.SimulatedBoard):
+        self.q = np.zeros(3)
+        self.board, self.alive = board, True
+        threading.Thread(target=self._run, daemon=True).start()
+
+    def _run(self):
+        while self.alive:
+            self.q = self.q + 10.0 * self.board.pressure * 0.002
+            time.sleep(0.002)
+
+
+@pytest.fixture
+def rig(tmp_path):
+    act = boards.SimulatedBoard("actuator")
+    plant = Plant(act)
+    enc = boards.SimulatedBoard("encoder", lambda: plant.q, rate_hz=500)
+    links = boards.BoardLink(act.port), boards.BoardLink(enc.port)
+    yield act, enc, plant, links, log.LoopLog(tmp_path / "loop.jsonl"), tmp_path / "loop.jsonl"
+    plant.alive = False
+    for link in links:
+        link.close()
+    for b in (act, enc):
+        try:
+            b.unplug()
+        except OSError:
+            pass
+
+
+def test_loop_tracks_a_reference_and_logs_every_tick(rig):
+    act, enc, plant, (a, e), lg, path = rig
+    loop = ControlLoop(a, e, lg, reference_deg=np.array([30.0, 20.0, 60.0]))
+    assert loop.run(1.0) == "done"
+    lg.close()
+    ref = np.array([30.0, 20.0, 60.0])
+    assert np.all(np.abs(plant.q - ref) < 0.15 * ref), plant.q  # from 0: most of the way there in 1 s
+    records = log.read(path)
+    assert len(records) == loop.ticks > 50
+    assert all(np.all(np.abs(r["cmd"]) <= 40.0) for r in records)
+    assert records[0]["safety"] == "non-finite command or sensor value"  # no encoder reading yet → safe
+
+
+def test_stalled_encoders_command_zero_pressure(rig):
+    act, enc, plant, (a, e), lg, path = rig
+    loop = ControlLoop(a, e, lg, reference_deg=np.array([60.0, 0.0, 0.0]))
+    loop.run(0.2)
+    assert any(np.any(np.asarray(r["cmd"]) != 0) for r in log.read(path))
+    enc.stall()
+    loop.run(0.3)
+    time.sleep(0.02)
+    assert np.all(act.pressure == 0)
+    assert log.read(path)[-1]["safety"] == "silent: encoders"
+
+
+def test_unplugged_actuator_stops_the_loop_and_says_so(rig):
+    act, enc, plant, (a, e), lg, path = rig
+    loop = ControlLoop(a, e, lg, reference_deg=np.array([30.0, 0.0, 0.0]))
+    loop.run(0.1)
+    act.unplug()
+    reason = loop.run(1.0)
+    assert reason.startswith("stopped") and "gone" in reason
+    assert "stopped" in log.read(path)[-1]["event"]
+
+
+def test_emg_decoder_sets_the_reference_and_a_late_decoder_is_overridden(rig):
+    act, enc, plant, (a, e), lg, path = rig
+    base = trigno.SimulatedBase(lambda n: np.full((n, 16), 0.5, np.float32))
+    emg = trigno.StreamClient("127.0.0.1", base.port)
+    cfg = LoopConfig(window=48, emg_channels=(0, 1, 2, 3))
+    loop = ControlLoop(a, e, lg, cfg, emg=emg, decoder=lambda w: np.array([40.0 * w.mean(), 0.0, 0.0]))
+    loop.run(0.3)
+    np.testing.assert_allclose(loop.q_ref, [20.0, 0.0, 0.0])
+    slow = ControlLoop(a, e, lg, cfg, emg=emg, decoder=lambda w: time.sleep(0.02) or np.zeros(3))
+    slow.run(0.3)
+    assert any(r.get("safety") == "decoder late" for r in log.read(path))
+    emg.close()
+    base.close()
+
+
+def test_decoder_window_mismatch_is_refused(rig):
+    act, enc, plant, (a, e), lg, path = rig
+    base = trigno.SimulatedBase(lambda n: np.zeros((n, 16), np.float32))
+    emg = trigno.StreamClient("127.0.0.1", base.port)
+
+    class Dec:
+        input_shape = (25, 10)
+
+        def __call__(self, w):
+            return np.zeros(3)
+
+    with pytest.raises(ValueError, match=r"expects windows of shape \(25, 10\)"):
+        ControlLoop(a, e, lg, LoopConfig(window=481), emg=emg, decoder=Dec())
+    emg.close()
+    base.close()
+
+
+def test_trigno_client_reads_whole_frames_and_reports_loss():
+    base = trigno.SimulatedBase(lambda n: np.arange(n * 16, dtype=np.float32).reshape(n, 16) % 7)
+    client = trigno.StreamClient("127.0.0.1", base.port)
+    got = []
+    end = time.monotonic() + 0.3
+    while time.monotonic() < end:
+        got.append(client.read())
+        time.sleep(0.005)
+    x = np.concatenate(got)
+    assert x.shape[1] == 16 and 400 < len(x) < 800  # ~1926 frames/s for 0.3 s
+    base.close()
+    with pytest.raises(trigno.StreamLost):
+        for _ in range(200):
+            client.read()
+            time.sleep(0.005)
+    with pytest.raises(trigno.StreamLost, match="base station"):
+        trigno.StreamClient("127.0.0.1", 1)
+
+
+def test_killed_loop_loses_no_command_it_sent(tmp_path):
+    act = boards.SimulatedBoard("actuator")
+    enc = boards.SimulatedBoard("encoder", lambda: np.array([10.0, 5.0, 20.0]), rate_hz=500)
+    path = tmp_path / "loop.jsonl"
+    script = textwrap.dedent(f"""
+        import numpy as np
+        from bridge import boards, log
+        from bridge.loop import ControlLoop
+        loop = ControlLoop(boards.BoardLink({act.port!r}), boards.BoardLink({enc.port!r}),
+                           log.LoopLog({str(path)!r}), reference_deg=np.array([30.0, 0.0, 0.0]))
+        print("ready", flush=True)
+        loop.run(30.0)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
+                            cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert proc.stdout.readline().strip() == "ready"
+    time.sleep(0.5)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    time.sleep(0.05)
+    commands = [f for f in act.received if f.payload[:1] == b"P"]
+    records = log.read(path)
+    assert len(commands) > 10
+    assert len(records) >= len(commands)  # every command the board got was logged first
+    logged = [np.asarray(r["cmd"], np.float32) for r in records[:len(commands)]]
+    sent = [boards.parse(f.payload)[1][0] for f in commands]
+    np.testing.assert_allclose(np.array(sent), np.array(logged), atol=1e-5)
+    for b in (act, enc):
+        b.unplug()
