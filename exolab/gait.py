@@ -26,7 +26,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from bridge import stim
-from learners import event_detection, gait_train
+from learners import event_detection, export, gait_train
 from learners.classification_metrics import confusion
 from learners.export import atomic_write, jsonable
 from tasks import gait, gait_synth
@@ -156,6 +156,21 @@ def _write_tables(out: pathlib.Path, rows: list[dict], job: GaitJob):
     atomic_write(out / "results.md", ("\n".join(lines) + "\n").encode())
 
 
+def export_model(path: pathlib.Path, fitted, scaler, job: GaitJob) -> pathlib.Path:
+    """`jax.export` of raw features (B, window, 8) → logits (B, 2), the rescaling included (manifest has it)."""
+    logits = gait_train.logits_fn(fitted)
+    lo, span = scaler.lo, np.where(scaler.hi > scaler.lo, scaler.hi - scaler.lo, 1.0)
+    fn = lambda w: logits(fitted.params, (2.0 * (w - lo) / span - 1.0)[None])[0]  # noqa: E731
+    example = np.zeros((job.window, len(lo)), np.float32)
+    return export.save(path, fn, example, {
+        "network": {"kind": "GaitLSTM", "units": fitted.units, "window": job.window, "classes": 2},
+        "input_normalisation": {"kind": "minmax to [-1, 1]", "lo": scaler.lo, "hi": scaler.hi},
+        "input": {"shape": ["batch", job.window, len(lo)], "dtype": "float32",
+                  "features": "left acc x,y,z, right acc x,y,z (m/s²), |left acc|, |right acc|"},
+        "output": "logits (B, 2): class 0 = node 1 (left leg) stimulates, class 1 = node 2 (right leg)",
+        "sample_hz": job.fs, "window_samples": job.window})
+
+
 def stim_demo(fitted, scaler, rec, job: GaitJob) -> dict:
     """Stream `rec`'s decisions through the parent to two simulated child nodes over TCP; check each node got
     exactly the schedule's on/off changes."""
@@ -194,7 +209,9 @@ def run(job: GaitJob, progress: bool = True) -> dict:
     first = None
     for i, exp in enumerate(bar):
         fitted, scaler, n_train = _fit(exp, job, job.units, jax.random.fold_in(key, i))
-        first = first or (fitted, scaler, exp)
+        if first is None:
+            first = (fitted, scaler, exp)
+            export_model(out / "model", fitted, scaler, job)
         conf = np.zeros((2, 2), np.int64)
         for rec in exp.tests:
             r = evaluate(fitted, scaler, rec, job.window, job.min_hold, job.tol_s)

@@ -98,3 +98,62 @@ def test_watchdog_names_the_silent_link():
     assert w.expired(0.2) == ["encoders", "emg"]
     with pytest.raises(KeyError, match="unknown link"):
         w.kick("imu", 0.0)
+
+
+class _FakeEncoders:
+    def __init__(self):
+        self.queue = []
+
+    def receive(self):
+        out, self.queue = self.queue, []
+        return out
+
+
+class _FakeActuator:
+    def __init__(self):
+        self.sent = []
+
+    def send(self, payload):
+        self.sent.append(payload)
+        return len(self.sent)
+
+    def receive(self):
+        return []
+
+
+class _FakeEMG:
+    channels = 2
+
+    def __init__(self):
+        self.queue = np.zeros((0, 2), np.float32)
+
+    def read(self):
+        out, self.queue = self.queue, np.zeros((0, 2), np.float32)
+        return out
+
+
+counts = st.integers(-2**31, 2**31 - 1)
+weird = st.floats(allow_nan=True, allow_infinity=True, width=32)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.lists(counts, min_size=3, max_size=3), st.integers(0, 2**32 - 1),
+                          st.lists(weird, min_size=3, max_size=3), st.booleans()), min_size=1, max_size=25))
+def test_no_sensor_or_decoder_sequence_makes_the_loop_send_an_out_of_range_command(tmp_path_factory, ticks):
+    from bridge import boards, log
+    from bridge.loop import ControlLoop, LoopConfig
+
+    enc, act, emg = _FakeEncoders(), _FakeActuator(), _FakeEMG()
+    decoded = iter([np.asarray(t[2], np.float64) for t in ticks] * 2)
+    path = tmp_path_factory.mktemp("loop") / "log.jsonl"
+    loop = ControlLoop(act, enc, log.LoopLog(path), LoopConfig(hop=1, window=4), emg=emg,
+                       decoder=lambda w: next(decoded))
+    for c, micros, _, with_emg in ticks:
+        enc.queue = [framing.Frame(0, boards.encoder_payload(c, micros))]
+        if with_emg:
+            emg.queue = np.full((3, 2), np.float32(1.0))
+        loop.step()
+    lim = safety.Limits()
+    for p in act.sent:
+        kind, (psi,) = boards.parse(p)
+        assert kind == "pressure" and np.isfinite(psi).all() and np.all(np.abs(psi) <= lim.max_pressure_psi)

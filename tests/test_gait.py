@@ -290,3 +290,30 @@ def test_gait_cli_small_run(tmp_path, capsys):
 def test_gait_cli_refuses_a_folder_without_data(tmp_path, capsys):
     assert main(["gait", "--data", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
     assert "gaitmap_feet" in capsys.readouterr().err
+
+
+def test_exported_gait_model_matches_and_needs_neither_flax_nor_optax(tmp_path):
+    import subprocess
+    import sys
+
+    from exolab import gait as gait_job
+
+    r = gait_synth.walk(0, 0, 20)
+    feats = gait.features(r.acc)
+    scaler = gait.Rescaler.fit(feats)
+    x, y, _ = gait.windows(scaler(feats), gait.labels(r), 40, 2)
+    fitted = gait_train.fit(x, y, gait_train.GaitTrainConfig(units=4, epochs=1), progress=False)
+    gait_job.export_model(tmp_path / "model", fitted, scaler, gait_job.GaitJob())
+    raw, _, _ = gait.windows(feats, gait.labels(r), 40, 2)  # the export takes raw features
+    np.save(tmp_path / "raw.npy", raw[:64])
+    np.save(tmp_path / "want.npy", gait_train.predict(fitted, x[:64]))
+    code = ("import sys, numpy as np; from learners import export; "
+            f"f = export.load({str(tmp_path / 'model')!r}); "
+            f"got = f(np.load({str(tmp_path / 'raw.npy')!r})).argmax(-1); "
+            f"assert (got == np.load({str(tmp_path / 'want.npy')!r})).all(), got; "
+            "assert 'flax' not in sys.modules and 'optax' not in sys.modules, 'imported flax/optax'; "
+            "print(f.manifest['sample_hz'], f.manifest['network']['units'])")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=pathlib.Path(__file__).parents[1])
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == ["100.0", "4"]
