@@ -35,6 +35,7 @@ class LoopConfig:
     window: int = 481  # EMG samples the decoder sees (250 ms at 1925.925 Hz)
     emg_channels: tuple = ()  # which stream channels feed the decoder (empty = all)
     decoder_deadline_s: float = 0.010
+    velocity_window_s: float = 0.010  # joint velocity = slope over the encoder samples of this window
     timeouts: tuple = (("encoders", 0.05), ("emg", 0.1))
     limits: safety.Limits = safety.Limits()
 
@@ -61,7 +62,7 @@ class ControlLoop:
         self.watchdog = safety.Watchdog(links, now)
         self.q = np.full(3, np.nan)
         self.qd = np.zeros(3)
-        self._last_enc = None
+        self._enc_hist: list[tuple[np.ndarray, float]] = []  # (angles deg, board time s), unwrapped clock
         self._emg_buf = np.zeros((config.window, n_in), np.float32)
         self._emg_new = 0
         self._late = False
@@ -76,11 +77,14 @@ class ControlLoop:
             if kind != "encoders":
                 continue
             q = boards.counts_to_deg(counts)
-            if self._last_enc is not None:
-                dt = ((micros - self._last_enc[1]) % 2**32) * 1e-6
-                if dt > 0:
-                    self.qd = (q - self._last_enc[0]) / dt
-            self._last_enc = (q, micros)
+            t = micros * 1e-6
+            if self._enc_hist:  # unwrap the board's 32-bit µs clock
+                t = self._enc_hist[-1][1] + ((micros - self._enc_last_micros) % 2**32) * 1e-6
+            self._enc_last_micros = micros
+            self._enc_hist = [h for h in self._enc_hist if t - h[1] <= self.cfg.velocity_window_s] + [(q, t)]
+            q0, t0 = self._enc_hist[0]
+            if t > t0:
+                self.qd = (q - q0) / (t - t0)
             self.q = q
             self.watchdog.kick("encoders", now)
         if self.emg is not None:

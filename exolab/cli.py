@@ -270,6 +270,31 @@ def cmd_gait(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bridge(args: argparse.Namespace) -> int:
+    if not args.sim:
+        print("error: only --sim runs today: the real-rig path (--port/--encoders/--emg) is not written yet; "
+              "bridge.boards.BoardLink and bridge.loop.ControlLoop are what it will use", file=sys.stderr)
+        return 2
+    from exolab import bridge_sim
+
+    try:
+        s = bridge_sim.run(bridge_sim.SimRig(seconds=args.seconds, rate_hz=args.rate, load_kg=args.load_kg,
+                                             delay_margin_ms=tuple(args.delay_margin_ms), out=args.out))
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    fmt = lambda v: " / ".join(f"{x:.1f}" for x in v)  # noqa: E731
+    print(f"exo3 through the bridge ({args.rate:g} Hz loop, pty links, {s['ticks']} ticks, tick period "
+          f"{s['tick_period_ms']['mean']:.2f} ± {s['tick_period_ms']['sd']:.2f} ms)")
+    print(f"tracking RMSE (deg, shoulder flexion / abduction / elbow): bridge {fmt(s['hil_rmse_deg'])}; "
+          f"pure simulation {fmt(s['sim_rmse_deg'])}")
+    for d, v in s["sim_rmse_deg_with_extra_delay_ms"].items():
+        print(f"  pure simulation with {d} ms more actuation delay: {fmt(v)}")
+    print(f"encoder frames {s['encoder_frames']} (lost {s['encoder_frames_lost']}), acknowledgements {s['acks']}, "
+          f"plant steps skipped {s['plant_steps_skipped']}; wrote {args.out}")
+    return 0
+
+
 def cmd_rl(args: argparse.Namespace) -> int:
     from exolab import rl
 
@@ -450,6 +475,26 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--seed", type=int, default=0, help="PRNG and synthetic-data seed (default: %(default)s)")
     g.add_argument("--out", default="runs/gait", help="output folder (default: %(default)s)")
     g.set_defaults(fn=cmd_gait)
+    br = sub.add_parser(
+        "bridge",
+        help="the hardware bridge's control loop, hardware-in-the-loop on a simulated exo3 (--sim)",
+        description="Runs bridge.loop.ControlLoop (framed serial links, safety layer, watchdog, fsync'ed log) "
+        "against simulated actuator and encoder boards on pty pairs, driven by the MJX exo3 with a passive arm, "
+        "following a minimum-jerk reach-and-return with the study's PD (Kp 32, Kd 4.5) + gravity compensation; "
+        "compares the tracking with the same law in pure simulation, with and without added actuation delay. "
+        "Writes summary.json, loop.jsonl and tracking.png to --out.",
+    )
+    br.add_argument("--sim", action="store_true", help="simulated boards and exo3 (the only mode today)")
+    br.add_argument("--port", help="actuator board serial port, e.g. /dev/ttyACM0 (real rig: not written yet)")
+    br.add_argument("--encoders", help="encoder board serial port, e.g. /dev/ttyACM1 (real rig: not written yet)")
+    br.add_argument("--emg", help="Trigno base station HOST:PORT (real rig: not written yet)")
+    br.add_argument("--seconds", type=float, default=4.0, help="length of the reach and return (default: %(default)s)")
+    br.add_argument("--rate", type=float, default=250.0, help="control-loop rate, Hz (default: %(default)s)")
+    br.add_argument("--load-kg", type=float, default=0.0, help="load in the hand (default: %(default)s)")
+    br.add_argument("--delay-margin-ms", type=_csv(float), default=[5.0, 10.0, 20.0],
+                    help="extra actuation delays to try in pure simulation (default: 5,10,20; '' for none)")
+    br.add_argument("--out", default="runs/bridge_sim", help="output folder (default: %(default)s)")
+    br.set_defaults(fn=cmd_bridge)
     s = sub.add_parser(
         "simulate",
         help="simulate every robot with a scripted controller, print a summary table, write plots",

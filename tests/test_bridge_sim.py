@@ -1,0 +1,29 @@
+"""`exolab bridge --sim`: the bridge's control loop drives the MJX exo3 through simulated boards on pty pairs."""
+
+import json
+
+import numpy as np
+
+from bridge import log
+from exolab.cli import main
+
+
+def test_bridge_sim_runs_hardware_in_the_loop(tmp_path, capsys):
+    out = tmp_path / "hil"
+    assert main(["bridge", "--sim", "--seconds", "1.5", "--delay-margin-ms", "", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["ticks"] > 0.8 * 1.5 * 250  # the loop kept (nearly) its 250 Hz
+    assert s["plant_steps"] >= 0.95 * 1.5 / 0.002 and s["plant_steps_skipped"] < 0.1 * s["plant_steps"]
+    assert s["encoder_frames_lost"] == 0 and s["acks"] >= s["ticks"] - 2
+    records = [r for r in log.read(out / "loop.jsonl") if "cmd" in r]
+    assert len(records) == s["ticks"]
+    q = np.array([r["q"] for r in records[5:]])
+    assert q[:, 2].max() > 40.0  # the elbow followed the reach (10° → 70°) through the bridge
+    assert all(np.all(np.abs(r["cmd"]) <= 40.0) for r in records)
+    assert np.isfinite(s["hil_rmse_deg"]).all() and (out / "tracking.png").exists()
+    assert "pure simulation" in capsys.readouterr().out
+
+
+def test_bridge_without_sim_says_what_exists(capsys):
+    assert main(["bridge", "--port", "/dev/ttyACM0"]) == 2
+    assert "only --sim" in capsys.readouterr().err
