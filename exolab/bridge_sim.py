@@ -24,6 +24,7 @@ import numpy as np
 from bridge import boards, log, safety
 from bridge.loop import ControlLoop, LoopConfig
 from learners.export import atomic_write
+from mjx_models import exo3
 from mjx_models import load as load_robot
 
 
@@ -49,17 +50,16 @@ def reference(t: np.ndarray, rig: SimRig) -> np.ndarray:
     return a + (b - a) * s[..., None]
 
 
-def _robot(rig: SimRig):
-    return load_robot("exo3", config_overrides={"load_kg": rig.load_kg, "init_qpos_deg": rig.start_deg})
+def _robot(rig: SimRig, delay_s: float | None = None):
+    """exo3 for the rig; `delay_s` replaces the default actuation dead time (0.02 s)."""
+    over = {"load_kg": rig.load_kg, "init_qpos_deg": rig.start_deg}
+    return load_robot("exo3", config_overrides=over if delay_s is None else {**over, "delay_s": delay_s})
 
 
 def simulated_baseline(rig: SimRig, extra_delay_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The PD + gravity law at 500 Hz in pure simulation, with `extra_delay_s` added to the actuation's dead
     time: (t (T,), q (T, 3) deg)."""
-    robot = _robot(rig)
-    if extra_delay_s:
-        robot = load_robot("exo3", config_overrides={"load_kg": rig.load_kg, "init_qpos_deg": rig.start_deg,
-                                                     "delay_s": robot.config.delay_s + extra_delay_s})
+    robot = _robot(rig, exo3.default_config().delay_s + extra_delay_s) if extra_delay_s else _robot(rig)
     dt = robot.config.ctrl_dt
     t = np.arange(0.0, rig.seconds, dt)
     ref = jnp.deg2rad(jnp.asarray(reference(t, rig), jnp.float32))
@@ -179,14 +179,12 @@ def _plot(path, ts, qs, tb, qb, rig: SimRig) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mjx_models.exo3 import JOINTS
-
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.5), sharex=True)
     for j in range(3):
         ax[j].plot(tb, reference(tb, rig)[:, j], "k--", lw=1, label="reference")
         ax[j].plot(tb, qb[:, j], lw=1.2, label="simulation (500 Hz, no bridge)")
         ax[j].plot(ts, qs[:, j], lw=1.2, label=f"through the bridge ({rig.rate_hz:g} Hz loop, pty links)")
-        ax[j].set(title=JOINTS[j], xlabel="time (s)", ylabel="deg")
+        ax[j].set(title=exo3.JOINTS[j], xlabel="time (s)", ylabel="deg")
     ax[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=100)

@@ -171,10 +171,9 @@ def export_model(path: pathlib.Path, fitted, scaler, job: GaitJob) -> pathlib.Pa
         "sample_hz": job.fs, "window_samples": job.window})
 
 
-def stim_demo(fitted, scaler, rec, job: GaitJob) -> dict:
-    """Stream `rec`'s decisions through the parent to two simulated child nodes over TCP; check each node got
-    exactly the schedule's on/off changes."""
-    stream = evaluate(fitted, scaler, rec, job.window, job.min_hold, job.tol_s)["stream"]
+def stim_demo(stream: np.ndarray, rec) -> dict:
+    """Stream the decisions (T,) on `rec` through the parent to two simulated child nodes over TCP; check each
+    node got exactly the schedule's on/off changes."""
     nodes = [stim.ChildNode(), stim.ChildNode()]
     parent = stim.Parent((nodes[0].port, nodes[1].port), keepalive_s=np.inf)
     for c in stream:
@@ -206,11 +205,9 @@ def run(job: GaitJob, progress: bool = True) -> dict:
     rows, traces, sweep = [], [], []
     key = jax.random.PRNGKey(job.seed)
     bar = tqdm(exps, desc="gait experiments", disable=not progress)
-    first = None
     for i, exp in enumerate(bar):
         fitted, scaler, n_train = _fit(exp, job, job.units, jax.random.fold_in(key, i))
-        if first is None:
-            first = (fitted, scaler, exp)
+        if i == 0:
             export_model(out / "model", fitted, scaler, job)
         conf = np.zeros((2, 2), np.int64)
         for rec in exp.tests:
@@ -238,9 +235,9 @@ def run(job: GaitJob, progress: bool = True) -> dict:
     gait_plots.delays(out / "delays.png", traces)
     summary = {"job": dataclasses.asdict(job), "results": rows}
     if job.stim_demo:
-        fitted, scaler, exp = first
-        d = stim_demo(fitted, scaler, exp.tests[0], job)
-        gait_plots.stimulation(out / "stimulation.png", exp.tests[0], d)
+        _, rec, r = traces[0]  # the first experiment's first test recording
+        d = stim_demo(r["stream"], rec)
+        gait_plots.stimulation(out / "stimulation.png", rec, d)
         summary["stim_demo"] = {k: v for k, v in d.items() if k not in ("stream", "pulse_times")}
     summary["wall_s"] = time.time() - t0
     atomic_write(out / "summary.json", json.dumps(jsonable(summary), indent=1).encode())

@@ -15,6 +15,7 @@ function (params, x) → logits that export and the benchmarks use.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -95,10 +96,6 @@ def fit(x: np.ndarray, y: np.ndarray, config: GaitTrainConfig = GaitTrainConfig(
         (params, opt_state), (ce, acc) = jax.lax.scan(step, (params, opt_state), idx)
         return params, opt_state, jnp.mean(ce), jnp.mean(acc)
 
-    @jax.jit
-    def val_accuracy(params):
-        return jnp.mean(_predict(model, params, xv) == yv)
-
     opt_state, p_state = opt.init(params), plateau.init(params)
     curves = {k: [] for k in ("train_loss", "train_acc", "val_acc", "lr")}
     best, best_acc, best_epoch = params, -1.0, 0
@@ -107,7 +104,7 @@ def fit(x: np.ndarray, y: np.ndarray, config: GaitTrainConfig = GaitTrainConfig(
         lr = config.lr * float(p_state.scale)
         opt_state.hyperparams["learning_rate"] = jnp.asarray(lr, jnp.float32)
         params, opt_state, ce, acc = epoch(params, opt_state, k)
-        va = float(val_accuracy(params))
+        va = float(jnp.mean(_predict(model, params, xv, min(_CHUNK, n_val)) == yv))
         _, p_state = plateau.update(updates=params, state=p_state, value=1.0 - va)
         for name, v in zip(curves, (float(ce), float(acc), va, lr), strict=True):
             curves[name].append(v)
@@ -117,8 +114,13 @@ def fit(x: np.ndarray, y: np.ndarray, config: GaitTrainConfig = GaitTrainConfig(
     return Fitted(config.units, jax.device_get(best), {k: np.asarray(v) for k, v in curves.items()}, best_epoch)
 
 
-def _predict(model, params, x, chunk: int = 8192):
-    """Classes for (N, W, F) windows in chunks of `chunk` (bounded memory for long streams)."""
+_CHUNK = 8192
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3))
+def _predict(model, params, x, chunk: int):
+    """Classes for (N, W, F) windows in chunks of `chunk` (bounded memory for long streams); jitted once per
+    model, chunk and input shape."""
     n = x.shape[0]
     pad = (-n) % chunk
     xs = jnp.concatenate([x, jnp.zeros((pad, *x.shape[1:]), x.dtype)]).reshape(-1, chunk, *x.shape[1:])
@@ -132,7 +134,6 @@ def logits_fn(fitted: Fitted, dtype=jnp.float32):
     return lambda params, x: model.apply({"params": params}, x)
 
 
-def predict(fitted: Fitted, x: np.ndarray, chunk: int = 8192) -> np.ndarray:
+def predict(fitted: Fitted, x: np.ndarray, chunk: int = _CHUNK) -> np.ndarray:
     x = jnp.asarray(x, jnp.float32)
-    fn = jax.jit(lambda p, v: _predict(GaitLSTM(fitted.units), p, v, min(chunk, max(1, v.shape[0]))))
-    return np.asarray(fn(fitted.params, x))
+    return np.asarray(_predict(GaitLSTM(fitted.units), fitted.params, x, min(chunk, max(1, x.shape[0]))))
