@@ -118,6 +118,7 @@ class SimulatedBoard:
         self.pressure = np.zeros(3)
         self.received: list[framing.Frame] = []
         self._drop, self._stalled, self._alive = 0, False, True
+        self.overflows = 0  # frames lost because the host was not reading (the pty buffer was full)
         self._seq = 0
         self._lock = threading.Lock()
         self._t0 = time.monotonic()
@@ -130,7 +131,10 @@ class SimulatedBoard:
             if self._drop:
                 self._drop -= 1
                 return
-        os.write(self._master, frame)
+        try:
+            os.write(self._master, frame)
+        except BlockingIOError:  # nobody reading: a UART without flow control loses the frame, as here
+            self.overflows += 1
 
     def _run(self) -> None:
         dec = framing.Decoder()

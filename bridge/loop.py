@@ -4,7 +4,9 @@ Each tick (`step`, at `rate_hz`):
 1. read every encoder frame (angles, board-clock velocity) and every EMG frame waiting (ring buffer of the
    decoder's window, e.g. 250 ms); kick the watchdog of each link that delivered;
 2. every `hop` new EMG samples (30 in the study), run the decoder on the window → joint reference (3,) deg,
-   timed: a decoder slower than `decoder_deadline_s` counts as late;
+   timed: a decoder slower than `decoder_deadline_s` counts as late. The window is the last `window` EMG
+   samples, or with `features` whatever `features(emg (emg_buffer, C), aux (aux_buffer, A), encoders
+   (encoder_buffer, 3) deg)` makes of the buffered streams (newest sample last; timed with the decoder);
 3. pressure = Kp (q_ref − q) − Kd q̇ + gravity_fn(q) (the study's Kp = 32, Kd = 4.5, psi per rad and per rad/s);
 4. zero pressure while any link is silent past its timeout or the decoder was late; `safety.clamp` always;
 5. log the tick (`LoopLog.write` + `commit`, fsync'ed) and only then send the command: nothing acted on is
@@ -34,9 +36,12 @@ class LoopConfig:
     hop: int = 30  # EMG samples between decoder calls
     window: int = 481  # EMG samples the decoder sees (250 ms at 1925.925 Hz)
     emg_channels: tuple = ()  # which stream channels feed the decoder (empty = all)
+    emg_buffer: int = 0  # EMG samples kept for `features` (0 = window)
+    aux_buffer: int = 150  # IMU (AUX) samples kept (~1 s at 148 Hz)
+    encoder_buffer: int = 500  # encoder samples kept (1 s at 500 Hz)
     decoder_deadline_s: float = 0.010
     velocity_window_s: float = 0.010  # joint velocity = slope over the encoder samples of this window
-    timeouts: tuple = (("encoders", 0.05), ("emg", 0.1))
+    timeouts: tuple = (("encoders", 0.05), ("emg", 0.1), ("aux", 0.1))
     limits: safety.Limits = safety.Limits()
 
 
@@ -45,25 +50,29 @@ class ControlLoop:
                  config: LoopConfig = LoopConfig(), emg: StreamClient | None = None,
                  decoder: Callable[[np.ndarray], np.ndarray] | None = None,
                  gravity_fn: Callable[[np.ndarray], np.ndarray] | None = None,
-                 reference_deg: np.ndarray | None = None):
+                 reference_deg: np.ndarray | None = None, aux: StreamClient | None = None,
+                 features: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None):
         n_in = len(config.emg_channels) or (emg.channels if emg else 0)
         want = getattr(decoder, "input_shape", None)
         if decoder is not None and emg is None:
             raise ValueError("a decoder needs an EMG stream (emg=StreamClient(...))")
-        if want is not None and tuple(want) != (config.window, n_in):
+        if want is not None and features is None and tuple(want) != (config.window, n_in):
             raise ValueError(f"the decoder expects windows of shape {tuple(want)} but the loop gives "
                              f"({config.window}, {n_in}): set LoopConfig.window and emg_channels to match")
         self.actuator, self.encoders, self.log, self.cfg = actuator, encoders, log, config
-        self.emg, self.decoder = emg, decoder
+        self.emg, self.aux, self.decoder, self.features = emg, aux, decoder, features
         self.gravity_fn = gravity_fn or (lambda q: np.zeros(3))
         self.q_ref = np.zeros(3) if reference_deg is None else np.asarray(reference_deg, float)
         now = time.monotonic()
-        links = dict(config.timeouts) if emg is not None else {"encoders": dict(config.timeouts)["encoders"]}
+        links = {k: v for k, v in config.timeouts if k == "encoders" or (k == "emg" and emg is not None)
+                 or (k == "aux" and aux is not None)}
         self.watchdog = safety.Watchdog(links, now)
         self.q = np.full(3, np.nan)
         self.qd = np.zeros(3)
         self._enc_hist: list[tuple[np.ndarray, float]] = []  # (angles deg, board time s), unwrapped clock
-        self._emg_buf = np.zeros((config.window, n_in), np.float32)
+        self._emg_buf = np.zeros((max(config.emg_buffer, config.window), n_in), np.float32)
+        self._aux_buf = np.zeros((config.aux_buffer, aux.channels if aux else 0), np.float32)
+        self._enc_buf = np.zeros((config.encoder_buffer, 3))
         self._emg_new = 0
         self._late = False
         self.ticks = 0
@@ -86,23 +95,30 @@ class ControlLoop:
             if t > t0:
                 self.qd = (q - q0) / (t - t0)
             self.q = q
+            self._enc_buf = np.concatenate([self._enc_buf[1:], q[None]])
             self.watchdog.kick("encoders", now)
         if self.emg is not None:
             x = self.emg.read()
             if len(x):
                 if self.cfg.emg_channels:
                     x = x[:, list(self.cfg.emg_channels)]
-                k = min(len(x), self.cfg.window)
-                self._emg_buf = np.concatenate([self._emg_buf[k:], x[-k:]])
+                self._emg_buf = _push(self._emg_buf, x)
                 self._emg_new += len(x)
                 self.watchdog.kick("emg", now)
+        if self.aux is not None:
+            x = self.aux.read()
+            if len(x):
+                self._aux_buf = _push(self._aux_buf, x)
+                self.watchdog.kick("aux", now)
 
     def _decode(self) -> None:
         if self.decoder is None or self._emg_new < self.cfg.hop:
             return
         self._emg_new = 0
         t0 = time.perf_counter()
-        out = np.asarray(self.decoder(self._emg_buf), np.float64).reshape(-1)
+        x = (self.features(self._emg_buf, self._aux_buf, self._enc_buf) if self.features
+             else self._emg_buf[-self.cfg.window:])
+        out = np.asarray(self.decoder(x), np.float64).reshape(-1)
         self._late = time.perf_counter() - t0 > self.cfg.decoder_deadline_s
         self.q_ref = out[-3:] if out.size >= 3 else self.q_ref
 
@@ -122,6 +138,8 @@ class ControlLoop:
         why = why or clamp_why
         record = {"t": now, "tick": self.ticks, "q": self.q, "qd": self.qd, "q_ref": self.q_ref, "cmd": cmd,
                   "safety": why}
+        if hasattr(self.decoder, "version"):  # a decoder whose parameters are swapped while the loop runs
+            record["decoder"] = self.decoder.version
         self.log.write(record)
         self.log.commit()
         self.actuator.send(boards.pressure_payload(cmd))
@@ -149,3 +167,9 @@ class ControlLoop:
             self.log.write({"t": time.monotonic(), "tick": self.ticks, "event": reason})
             self.log.commit()
             return reason
+
+
+def _push(buf: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Ring-buffer append: the newest len(buf) rows of buf followed by x."""
+    k = min(len(x), len(buf))
+    return np.concatenate([buf[k:], x[-k:]]) if k else buf

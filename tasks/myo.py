@@ -117,7 +117,7 @@ def sample_users(key, n: int = 8) -> list[dict]:
     return users
 
 
-def _user_traits(user: dict, cfg: MyoConfig) -> dict:
+def user_traits(user: dict, cfg: MyoConfig) -> dict:
     """Physiology and habits drawn from the user's own seed."""
     rng = np.random.default_rng(user["seed"])
     return {
@@ -176,24 +176,40 @@ def _band_noise(rng, n, sos):
     return scipy.signal.sosfilt(sos, rng.normal(size=(n, len(MUSCLES))), axis=0)
 
 
-def _emg(rng, tau_h, fs_sim, n_emg, traits, fatigue, session, cfg: MyoConfig) -> np.ndarray:
-    """Raw EMG (n_emg, 9) in mV from human joint torques (T, 3) sampled at fs_sim."""
+def activation(tau_h: np.ndarray, traits: dict) -> np.ndarray:
+    """Muscle activations (T, 9) in [0, 1] from human joint torques (T, 3): each muscle's share of its capacity."""
     arms = traits["arms"]
-    drive = np.maximum(tau_h @ arms, 0.0) / (np.abs(arms).T @ MAX_TORQUE_NM)  # share of each muscle's capacity
-    act = np.clip(drive * traits["gains"] + traits["cocontraction"], 0.0, 1.0)
-    t_emg = np.arange(n_emg) / S.EMG_HZ
-    t_sim = np.arange(len(act)) / fs_sim
-    lead = np.stack([np.interp(t_emg + traits["emd"], t_sim, act[:, m]) for m in range(act.shape[1])], 1)
-    hi = _band_noise(rng, n_emg, S.bandpass_sos(S.EMG_HZ, 60.0, 450.0, 2))
-    lo = _band_noise(rng, n_emg, S.bandpass_sos(S.EMG_HZ, 20.0, 150.0, 2))
-    mix = 0.6 * fatigue
-    source = lead * (1.0 + 0.3 * fatigue) * (np.sqrt(1 - mix) * hi / hi.std() + np.sqrt(mix) * lo / lo.std()) * 0.5
+    drive = np.maximum(tau_h @ arms, 0.0) / (np.abs(arms).T @ MAX_TORQUE_NM)
+    return np.clip(drive * traits["gains"] + traits["cocontraction"], 0.0, 1.0)
+
+
+def electrodes(source: np.ndarray, traits: dict, session: int, cfg: MyoConfig) -> np.ndarray:
+    """Muscle sources (n, 9) → what the user's 9 electrodes pick up: placement blend, crosstalk, session shift."""
     shift = traits["shifts_mm"][session]
     gain = np.clip(1.0 - 0.03 * shift * traits["shift_dirs"][session], 0.3, 1.7)
     xtalk = traits["crosstalk"] * (1.0 + shift / cfg.max_shift_mm)
     n = len(MUSCLES)
     C = np.eye(n) + xtalk * (np.eye(n, k=1) + np.eye(n, k=-1) + 0.5 * np.eye(n, k=2) + 0.5 * np.eye(n, k=-2))
-    emg = (source @ traits["placement"].T @ C) * gain
+    return (source @ traits["placement"].T @ C) * gain
+
+
+def carrier_bands() -> tuple[np.ndarray, np.ndarray]:
+    """The two band-pass filters (sos) whose noise makes the EMG carrier: 60–450 Hz and 20–150 Hz (fatigue)."""
+    return S.bandpass_sos(S.EMG_HZ, 60.0, 450.0, 2), S.bandpass_sos(S.EMG_HZ, 20.0, 150.0, 2)
+
+
+def _emg(rng, tau_h, fs_sim, n_emg, traits, fatigue, session, cfg: MyoConfig) -> np.ndarray:
+    """Raw EMG (n_emg, 9) in mV from human joint torques (T, 3) sampled at fs_sim."""
+    act = activation(tau_h, traits)
+    t_emg = np.arange(n_emg) / S.EMG_HZ
+    t_sim = np.arange(len(act)) / fs_sim
+    lead = np.stack([np.interp(t_emg + traits["emd"], t_sim, act[:, m]) for m in range(act.shape[1])], 1)
+    hi_sos, lo_sos = carrier_bands()
+    hi = _band_noise(rng, n_emg, hi_sos)
+    lo = _band_noise(rng, n_emg, lo_sos)
+    mix = 0.6 * fatigue
+    source = lead * (1.0 + 0.3 * fatigue) * (np.sqrt(1 - mix) * hi / hi.std() + np.sqrt(mix) * lo / lo.std()) * 0.5
+    emg = electrodes(source, traits, session, cfg)
     mains = cfg.mains_mv * (1 + session) * np.sin(2 * np.pi * 50.0 * t_emg + rng.uniform(0, 2 * np.pi))[:, None]
     return (emg + mains + cfg.noise_mv * rng.normal(size=emg.shape)).astype(np.float32)
 
@@ -212,7 +228,7 @@ def make_dataset(config: MyoConfig | None = None, key=None, keep_raw: bool = Fal
     cfg = config or default_config()
     key = jax.random.PRNGKey(0) if key is None else key
     users = sample_users(key, cfg.n_users)
-    traits = [_user_traits(u, cfg) for u in users]
+    traits = [user_traits(u, cfg) for u in users]
     robot = exo3.Exo3()
     entries = list(itertools.product(range(cfg.n_users), range(len(MOVEMENTS)), range(cfg.n_reps)))
     rng = np.random.default_rng(users[0]["seed"] + 1)

@@ -1,0 +1,106 @@
+"""One simulated user of the myoelectric dataset, online: the wearer's muscles as a controller, their EMG as a stream.
+
+The offline generator (`tasks.myo`) records a whole repetition and then synthesises its EMG; here the same user
+(`myo.user_traits`: moment arms, muscle gains, electrode placement, crosstalk, electromechanical delay) acts in
+real time beside the exoskeleton:
+
+- `human_torque(robot, model, data, plan, lead_s, assist)` (jit): the offline generator's human law,
+  (1 − assist) g(q*) + 40 (q* − q̂) + 4 (q̇* − q̇), saturated at `myo.MAX_TORQUE_NM`. As offline, the torque
+  acts at once (lead_s = 0, q̂ = q) and the EMG leads it by the electromechanical delay: the EMG of time t
+  comes from the torque the wearer will produce at t + emd, from the plan there and the state predicted
+  as far (lead_s = emd, q̂ = q + emd q̇);
+- `EmgSynth(traits, cfg, seed, session, fatigue)`: raw EMG (n, 9) in mV, sample by sample, from the drive:
+  the same activation, carrier noise bands, electrode blend, mains and sensor noise as `myo._emg`, with the
+  carrier filters' state kept between calls (`sosfilt` with `zi`) so consecutive chunks join seamlessly.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import scipy.signal
+
+from tasks import myo
+from tasks import signals as S
+
+HUMAN_KP, HUMAN_KD = 40.0, 4.0  # N·m/rad, N·m·s/rad: the offline generator's human PD
+
+
+def human_torque(robot, model, data, plan_q, plan_qd, lead_s: float, assist: float):
+    """The wearer's joint torque (3,) N·m: the offline generator's law on the plan point (plan_q, plan_qd rad,
+    rad/s) and the state predicted `lead_s` ahead, q̂ = q + lead_s q̇ (lead_s = 0: the torque acting now)."""
+    q_hat = data.qpos + lead_s * data.qvel
+    tau = ((1.0 - assist) * robot.gravity_torque(model, data, plan_q) + HUMAN_KP * (plan_q - q_hat)
+           + HUMAN_KD * (plan_qd - data.qvel))
+    cap = jnp.asarray(myo.MAX_TORQUE_NM, jnp.float32)
+    return jnp.clip(tau, -cap, cap)
+
+
+class EmgSynth:
+    """Streaming raw EMG of one user and session: `__call__(drive (n, 3) N·m at the EMG rate) -> (n, 9) mV`."""
+
+    def __init__(self, traits: dict, cfg: myo.MyoConfig, seed: int, session: int = 0, fatigue: float = 0.5):
+        if not 0 <= session < cfg.n_sessions:
+            raise ValueError(f"session must be in 0..{cfg.n_sessions - 1}, got {session}")
+        self.traits, self.cfg, self.session, self.fatigue = traits, cfg, session, fatigue
+        self.rng = np.random.default_rng(seed)
+        self.sos = myo.carrier_bands()
+        n = len(myo.MUSCLES)
+        self.zi = [np.zeros((s.shape[0], 2, n)) for s in self.sos]
+        # the carriers' stationary std, to scale them as the offline generator does (it divides by the
+        # std of each whole repetition's noise)
+        probe = np.random.default_rng(0).normal(size=(int(20 * S.EMG_HZ), 1))
+        self.std = [float(scipy.signal.sosfilt(s, probe, axis=0)[int(S.EMG_HZ):].std()) for s in self.sos]
+        self.phase = self.rng.uniform(0, 2 * np.pi)
+        self.n = 0
+
+    def __call__(self, drive: np.ndarray) -> np.ndarray:
+        drive = np.asarray(drive, np.float64).reshape(-1, 3)
+        m = len(drive)
+        act = myo.activation(drive, self.traits)
+        bands = []
+        for i, s in enumerate(self.sos):
+            y, self.zi[i] = scipy.signal.sosfilt(s, self.rng.normal(size=(m, act.shape[1])), axis=0, zi=self.zi[i])
+            bands.append(y / self.std[i])
+        mix = 0.6 * self.fatigue
+        source = act * (1.0 + 0.3 * self.fatigue) * (np.sqrt(1 - mix) * bands[0] + np.sqrt(mix) * bands[1]) * 0.5
+        emg = myo.electrodes(source, self.traits, self.session, self.cfg)
+        t = (self.n + np.arange(m)) / S.EMG_HZ
+        self.n += m
+        mains = self.cfg.mains_mv * (1 + self.session) * np.sin(2 * np.pi * 50.0 * t + self.phase)[:, None]
+        return (emg + mains + self.cfg.noise_mv * self.rng.normal(size=emg.shape)).astype(np.float32)
+
+
+def user_model(robot, user: dict, traits: dict, load_kg: float):
+    """One user's exo3 model (their Winter segments, `load_kg` in the hand, gravity tilted by their posture's
+    lean): the same model `myo.make_dataset` simulates them in."""
+    from mjx_models import exo3
+
+    model, _ = exo3.users(robot, [user["height_cm"]], [user["mass_kg"]], [load_kg])
+    lean = np.deg2rad(traits["lean_deg"])
+    gravity = jnp.asarray([9.81 * np.sin(lean), 0.0, -9.81 * np.cos(lean)], jnp.float32)
+    fields = ("body_mass", "body_ipos", "body_inertia", "body_pos", "site_pos")
+    return model.tree_replace({**{k: getattr(model, k)[0] for k in fields}, "opt.gravity": gravity})
+
+
+def _tail(x: np.ndarray, fs: float, n: int) -> np.ndarray:
+    """(len, C) sampled at fs, newest last → (n, C) at the EMG rate ending at the same instant (linear)."""
+    t_in = (np.arange(len(x)) - (len(x) - 1)) / fs
+    t_out = (np.arange(n) - (n - 1)) / S.EMG_HZ
+    return np.stack([np.interp(t_out, t_in, x[:, c]) for c in range(x.shape[1])], axis=1)
+
+
+def window_features(emg: np.ndarray, gyro: np.ndarray, encoders_deg: np.ndarray, window: int = 481) -> np.ndarray:
+    """The decoder's fused input (window, 21) from the newest buffered samples, as `myo.process_repetition`
+    makes it offline: 9 EMG envelopes, 9 low-passed gyroscope channels, 3 joint angles (rad) at the EMG rate.
+
+    emg (N, 9) raw mV at 1925.125 Hz (N ≥ window; ~1 s recommended: the zero-phase filters run over the whole
+    buffer, so only its newest edge differs from offline processing), gyro (Na, 9) deg/s at 148.148 Hz,
+    encoders_deg (Nq, 3) at 500 Hz.
+    """
+    if len(emg) < window:
+        raise ValueError(f"need at least {window} EMG samples, got {len(emg)}")
+    env = S.emg_envelope(emg)[-window:]
+    gyr = _tail(S.imu_lowpass(gyro), S.IMU_HZ, window)
+    q = _tail(np.deg2rad(encoders_deg), S.ENCODER_HZ, window)
+    return np.concatenate([env, gyr, q], axis=1).astype(np.float32)
