@@ -9,7 +9,8 @@ Each tick (`step`, at `rate_hz`):
    (encoder_buffer, 3) deg)` makes of the buffered streams (newest sample last; timed with the decoder);
 3. pressure = Kp (q_ref − q) − Kd q̇ + gravity_fn(q) (the study's Kp = 32, Kd = 4.5, psi per rad and per rad/s);
 4. zero pressure while any link is silent past its timeout or the decoder was late; `safety.clamp` always;
-5. log the tick (`LoopLog.write` + `commit`, fsync'ed) and only then send the command: nothing acted on is
+5. log the tick (`LoopLog.write` + `commit`, fsync'ed: angles, velocity, reference, command, safety reason,
+   the EMG samples that arrived and their mean square) and only then send the command: nothing acted on is
    ever missing from the log.
 A lost board (`LinkLost`) or EMG stream (`StreamLost`) ends the loop: zero pressure is sent if the actuator
 link still works, the reason is logged, and `run` returns it.
@@ -78,6 +79,7 @@ class ControlLoop:
         self.ticks = 0
 
     def _read_sensors(self, now: float) -> None:
+        self._emg_power = (0, 0.0)
         for f in self.encoders.receive():
             try:
                 kind, (counts, micros) = boards.parse(f.payload)
@@ -104,6 +106,7 @@ class ControlLoop:
                     x = x[:, list(self.cfg.emg_channels)]
                 self._emg_buf = _push(self._emg_buf, x)
                 self._emg_new += len(x)
+                self._emg_power = (len(x), float(np.mean(np.square(x, dtype=np.float64))))
                 self.watchdog.kick("emg", now)
         if self.aux is not None:
             x = self.aux.read()
@@ -138,6 +141,8 @@ class ControlLoop:
         why = why or clamp_why
         record = {"t": now, "tick": self.ticks, "q": self.q, "qd": self.qd, "q_ref": self.q_ref, "cmd": cmd,
                   "safety": why}
+        if self.emg is not None:  # the EMG that arrived this tick: samples and their mean square (mV²)
+            record["emg_n"], record["emg_ms"] = self._emg_power
         if hasattr(self.decoder, "version"):  # a decoder whose parameters are swapped while the loop runs
             record["decoder"] = self.decoder.version
         self.log.write(record)

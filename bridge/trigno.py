@@ -8,7 +8,7 @@ float32 values, one frame per sample period with a fixed number of channels (16 
 (n, channels) float32 array (partial frames are kept for the next call); a connection that closes raises
 `StreamLost`; a stream whose byte count does not fit its frame size, or values that are not finite, are
 reported through `.bad_frames`. `SimulatedBase(port, channels, rate_hz, source)` is the device side: a
-thread that serves frames from `source(n) -> (n, channels)` at `rate_hz` to one client.
+thread that serves frames from `source(n) -> (n, channels)` at `rate_hz` to one client at a time.
 """
 
 from __future__ import annotations
@@ -83,11 +83,14 @@ class SimulatedBase:
         threading.Thread(target=self._run, daemon=True).start()
 
     def _run(self) -> None:
-        try:
-            conn, _ = self._server.accept()
-        except OSError:
-            return
-        self._conn = conn
+        while self._alive:  # one client at a time; the next may connect when it leaves (as the SDK's ports)
+            try:
+                conn, _ = self._server.accept()
+            except OSError:
+                return
+            self._serve(conn)
+
+    def _serve(self, conn) -> None:
         t0, sent = time.monotonic(), 0
         while self._alive:
             due = int((time.monotonic() - t0) * self.rate_hz) - sent
@@ -96,6 +99,7 @@ class SimulatedBase:
                 try:
                     conn.sendall(self._extra + x.tobytes())
                 except OSError:
+                    conn.close()
                     return
                 self._extra = b""
                 sent += due

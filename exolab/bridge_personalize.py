@@ -11,7 +11,8 @@
    inside a `band_cm` band around its path — `reps_task1` times; the first repetition's decoder windows and
    the angles the encoders then read become the support set. Task 2 — lift `load_kg` onto a surface at
    shoulder height — `reps_task2` times.
-4. During a rest, the inner loop's 2 gradient steps run on the support set in a thread beside the loop, and
+4. During a rest, the inner loop's 2 gradient steps (or `adapt_steps` of `adapt_optimizer`) run on the
+   support set in a thread beside the loop, and
    the new parameters are swapped into the running decoder (the log's `decoder` field counts swaps).
 5. After adaptation: both tasks again. Per repetition: RMS EMG (effort, mV), RMS human and exoskeleton
    torque (N·m), trajectory MSE against the displayed movement (deg²), the decoder's error (deg), and task
@@ -38,12 +39,13 @@ from bridge import boards, log, safety, trigno
 from bridge.loop import ControlLoop, LoopConfig
 from exolab.online_rig import RigProcess, RigSpec
 from learners.export import atomic_write
+from learners.maml import make_maml
 from mjx_models import exo3
 from tasks import myo, myo_online
 from tasks import signals as S
 
-TASK_GOALS_DEG = {"track": (50.0, 20.0, 70.0), "lift": (75.0, 0.0, 70.0)}  # lift: the hand ≥ 10 cm above the
-# shoulder at the goal for every simulated user (less for the sitting ones, whose trunk leans back 10°)
+TASK_GOALS_DEG = {"track": (50.0, 20.0, 70.0), "lift": (75.0, 0.0, 85.0)}  # lift: the hand 15–26 cm above
+# the shoulder at the goal for the 8 simulated users (least for the sitting ones, whose trunk leans back 10°)
 ORACLE_LEAD_S = 0.052  # how far ahead the decoder predicts (its last output step)
 METRICS = (("rms_emg_mv", "RMS EMG (mV)"), ("rms_human_torque_nm", "RMS human torque (N·m)"),
            ("rms_exo_torque_nm", "RMS exoskeleton torque (N·m)"), ("trajectory_mse_deg2", "trajectory MSE (deg²)"),
@@ -62,6 +64,9 @@ class OnlineJob:
     settle_s: float = 1.5  # before the first repetition: the streams fill the decoder's buffers
     adapt_rest_s: float = 3.0  # the rest between the phases, while the adaptation runs beside the loop
     support_windows: int = 32  # decoder windows of the support repetition used to adapt (offline: 32 per shot)
+    adapt_steps: int = 2  # the adaptation beside the loop: the study's inner loop (2 SGD steps at 3e-4) ...
+    adapt_optimizer: str = "sgd"
+    adapt_lr: float = 3e-4  # ... or any other (e.g. 10 Adam steps at 1e-3)
     rate_hz: float = 250.0
     assist: float = 0.5  # share of the PD + gravity law the exoskeleton gives (the offline generator's)
     load_kg: float = 2.0
@@ -70,6 +75,19 @@ class OnlineJob:
     oracle: bool = False  # reference = the displayed movement 52 ms ahead instead of the decoder (upper bound)
     seed: int = 0
     out: str = "runs/bridge_personalize"
+
+    def __post_init__(self):
+        if self.adapt_optimizer not in ("sgd", "adam"):
+            raise ValueError(f"adapt_optimizer must be 'sgd' or 'adam', got {self.adapt_optimizer!r}")
+        for f in ("meta_epochs", "reps_task1", "adapt_steps", "support_windows"):
+            if getattr(self, f) < 1:
+                raise ValueError(f"{f} must be ≥ 1 (task 1's first repetition is the support set), "
+                                 f"got {getattr(self, f)}")
+        for f in ("move_s", "rate_hz", "adapt_lr", "band_cm"):
+            if not getattr(self, f) > 0:
+                raise ValueError(f"{f} must be > 0, got {getattr(self, f)}")
+        if self.reps_task2 < 0 or not 0 <= self.assist <= 1:
+            raise ValueError(f"reps_task2 must be ≥ 0 and assist in [0, 1], got {self.reps_task2}, {self.assist}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,7 +166,7 @@ def meta_model(job: OnlineJob, out: pathlib.Path, progress=None) -> dict:
     """Meta-train (or restore) the decoder on the 6 training users: dec, params, norm, maml, ds, split."""
     from exolab import personalize
     from learners.checkpoint import Checkpointer
-    from learners.maml import decoder_predict, make_maml
+    from learners.maml import decoder_predict
     from learners.meta_train import train
     from learners.networks.decoders import make_decoder
     from tasks.taskset import stats
@@ -164,15 +182,20 @@ def meta_model(job: OnlineJob, out: pathlib.Path, progress=None) -> dict:
     dec = make_decoder(personalize.DECODER_ALIASES["attention"], ts.horizon // ts.target_stride, 3)
     params0 = personalize.seeded(dec.init(jax.random.fold_in(key, 1), np.zeros((ts.window, 21), np.float32)), 1)
     maml = make_maml(mc, decoder_predict(dec))
-    ckpt = Checkpointer(out / "checkpoints" / "maml", every=mc.eval_every)
-    description = {"decoder": dec.describe(), "maml": dataclasses.asdict(mc), "small_data": job.small_data,
-                   "seed": job.seed, "learner": "maml"}
-    state, _ = train(maml, params0, ts, personalize.seeded(split, 1), personalize.seeded(st, 1),
-                     jax.random.split(jax.random.fold_in(key, 2), 1), epochs=mc.epochs, eval_every=mc.eval_every,
-                     checkpointer=ckpt, description=description, progress=progress)
-    ckpt.close()
-    params = jax.tree.map(lambda a: a[0], state.params)
-    return {"dec": dec, "params": params, "norm": st, "maml": maml, "ds": ds, "split": split, "myo_cfg": myo_cfg,
+    params = params0
+    if not job.oracle:  # the oracle's reference needs no decoder
+        ckpt = Checkpointer(out / "checkpoints" / "maml", every=mc.eval_every)
+        description = {"decoder": dec.describe(), "maml": dataclasses.asdict(mc), "small_data": job.small_data,
+                       "seed": job.seed, "learner": "maml"}
+        state, _ = train(maml, params0, ts, personalize.seeded(split, 1), personalize.seeded(st, 1),
+                         jax.random.split(jax.random.fold_in(key, 2), 1), epochs=mc.epochs,
+                         eval_every=mc.eval_every, checkpointer=ckpt, description=description, progress=progress)
+        ckpt.close()
+        params = state.params
+    params = jax.tree.map(lambda a: a[0], params)
+    user_id = int(np.unique(ds.user[split["test_tasks"]])[0])  # the first of the 2 users never trained on
+    return {"dec": dec, "params": params, "norm": st, "maml": maml, "myo_cfg": myo_cfg, "user_id": user_id,
+            "user": ds.users[user_id], "traits": myo.user_traits(ds.users[user_id], myo_cfg),
             "window": ts.window, "horizon": ts.horizon, "target_stride": ts.target_stride}
 
 
@@ -194,24 +217,82 @@ def support_set(windows: list, ticks: list, m: int, horizon: int, stride: int):
     return x.astype(np.float32), y.astype(np.float32)
 
 
-def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print) -> dict:
+def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | None = None,
+        ports: dict | None = None, t0: float | None = None) -> dict:
+    """The whole experiment; writes summary.json, summary.md, repetitions.csv, loop.jsonl and plots to job.out.
+
+    mm: the meta-model (`meta_model`'s dict; default: trained or restored here). ports: the devices'
+    {"actuator", "encoders": serial ports, "emg": (host, port), "aux": (host, port)} of a real rig; default:
+    a simulated rig is spawned. t0: the session's start (monotonic) when the devices keep their own clock.
+    """
     out = pathlib.Path(job.out)
     out.mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
-    mm = meta_model(job, out, progress)
-    log_fn(f"meta-model: {job.meta_epochs} epochs on 6 users ({time.perf_counter() - t_start:.0f} s incl. data)")
-    ds, split = mm["ds"], mm["split"]
-    user_id = int(np.unique(ds.user[split["test_tasks"]])[0])
-    user = ds.users[user_id]
-    traits = myo.user_traits(user, mm["myo_cfg"])
+    if ports is not None:
+        _preflight(ports)  # a missing device fails now, not after minutes of meta-training
+    if mm is None:
+        t_start = time.perf_counter()
+        mm = meta_model(job, out, progress)
+        log_fn(f"meta-model: {0 if job.oracle else job.meta_epochs} epochs on 6 users "
+               f"({time.perf_counter() - t_start:.0f} s incl. data)")
+    user, traits = mm["user"], mm["traits"]
     robot = exo3.Exo3()
     reps, adapt_at, end = timeline(job)
     plan = Plan(tuple(reps), tuple(robot.config.init_qpos_deg), job.move_s, job.rest_s, job.hold_s)
-    lifts = tuple((r.t0, r.t1) for r in reps if r.task == "lift")
-    rig = RigProcess(RigSpec(user, traits, mm["myo_cfg"], plan, lifts, job.load_kg, job.assist, end, job.seed))
+    rig = None
+    if ports is None:
+        lifts = tuple((r.t0, r.t1) for r in reps if r.task == "lift")
+        rig = RigProcess(RigSpec(user, traits, mm["myo_cfg"], plan, lifts, job.load_kg, job.assist, end, job.seed))
 
-    # the controller: the study's PD + gravity law from the user's unloaded arm model, at the assistance level
-    ctrl_model = myo_online.user_model(robot, user, traits, 0.0)
+    links = []
+    try:
+        ctrl_model, gravity_fn, decoder, adapt, features = _host_side(job, robot, mm)
+        if rig is not None:
+            p = rig.ports
+            ports = {"actuator": p["actuator"], "encoders": p["encoders"], "emg": ("127.0.0.1", p["emg"]),
+                     "aux": ("127.0.0.1", p["aux"])}
+        act, enc = boards.BoardLink(ports["actuator"]), boards.BoardLink(ports["encoders"])
+        links += [act, enc]
+        emg = trigno.StreamClient(*ports["emg"], trigno.EMG_CHANNELS)
+        links.append(emg)
+        aux = trigno.StreamClient(*ports["aux"], 9)
+        links.append(aux)
+        if (out / "loop.jsonl").exists():  # one generation of the previous session's log is kept
+            (out / "loop.jsonl").replace(out / "loop.prev.jsonl")
+        lg = log.LoopLog(out / "loop.jsonl")
+        links.append(lg)
+        cfg = LoopConfig(rate_hz=job.rate_hz, kp=job.assist * robot.config.kp, kd=job.assist * robot.config.kd,
+                         emg_channels=tuple(range(len(myo.MUSCLES))), window=mm["window"],
+                         emg_buffer=int(S.EMG_HZ), velocity_window_s=0.004,
+                         limits=safety.Limits(max_velocity_dps=360.0))
+        loop = ControlLoop(act, enc, lg, cfg, emg=emg, decoder=None if job.oracle else decoder,
+                           gravity_fn=gravity_fn, reference_deg=np.asarray(robot.config.init_qpos_deg, float),
+                           aux=aux, features=features)
+        t0 = rig.start() if rig is not None else (time.monotonic() if t0 is None else t0)
+        log_fn(f"session: {len(reps)} repetitions, {end:.0f} s in real time")
+        ticks, adapt_info, stopped = _session(job, loop, decoder, adapt, plan, reps, adapt_at, end, t0, mm,
+                                              cues=log_fn if rig is None else None)
+        record = rig.finish() if rig is not None else None
+    finally:
+        if rig is not None:
+            rig.kill()
+        for c in links:
+            c.close()
+    summary = _evaluate(job, robot, ctrl_model, record, t0, reps, ticks, plan, adapt_info, adapt_at)
+    summary["stopped"] = stopped
+    summary["user"] = {"index": mm["user_id"], **{k: user[k] for k in ("height_cm", "mass_kg", "posture")}}
+    summary["meta_epochs"], summary["small_data"] = job.meta_epochs, job.small_data
+    atomic_write(out / "summary.json", json.dumps(summary, indent=1).encode())
+    atomic_write(out / "repetitions.csv", _csv(summary["repetitions"]).encode())
+    atomic_write(out / "summary.md", (format_table(summary) + "\n").encode())
+    _plot(out / "session.png", out / "figure6.png", t0, ticks, plan, reps, summary)
+    return summary
+
+
+def _host_side(job: OnlineJob, robot, mm: dict):
+    """What the host computes, compiled before the clock starts: the controller's model of the (unloaded)
+    arm, its gravity compensation at the assistance level (psi), the swappable decoder, the adaptation
+    (params, x, y) -> params, and the window features."""
+    ctrl_model = myo_online.user_model(robot, mm["user"], mm["traits"], 0.0)
     data0 = robot.make_data(ctrl_model)
     k = jnp.asarray(robot.config.torque_per_psi)
     grav = jax.jit(lambda q: job.assist * robot.gravity_torque(ctrl_model, data0, q) / k)
@@ -219,79 +300,82 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print) -> dict:
     gravity_fn(np.zeros(3))
     decoder = SwappableDecoder(mm["dec"], mm["params"], mm["norm"], mm["window"])
     (ms, ss), (mt, st) = mm["norm"]
-    adapt = jax.jit(lambda p, x, y: mm["maml"].adapt(p, (x - ms) / ss, (y - mt) / st)[0])
+    inner = make_maml(dataclasses.replace(mm["maml"].config, inner_optimizer=job.adapt_optimizer,
+                                          inner_lr=job.adapt_lr, inner_steps=job.adapt_steps), mm["maml"].predict)
+    adapt = jax.jit(lambda p, x, y: inner.adapt(p, (x - ms) / ss, (y - mt) / st)[0])
     T = mm["horizon"] // mm["target_stride"]
     jax.block_until_ready(adapt(mm["params"], np.zeros((job.support_windows, mm["window"], 21), np.float32),
-                                np.zeros((job.support_windows, T, 3), np.float32)))  # compile before the clock
+                                np.zeros((job.support_windows, T, 3), np.float32)))
     features = lambda e, a, q: myo_online.window_features(e, a, q, mm["window"])  # noqa: E731
+    return ctrl_model, gravity_fn, decoder, adapt, features
 
-    ports = rig.ports
-    act, enc = boards.BoardLink(ports["actuator"]), boards.BoardLink(ports["encoders"])
-    emg = trigno.StreamClient("127.0.0.1", ports["emg"], trigno.EMG_CHANNELS)
-    aux = trigno.StreamClient("127.0.0.1", ports["aux"], 9)
-    if (out / "loop.jsonl").exists():  # one generation of the previous session's log is kept
-        (out / "loop.jsonl").replace(out / "loop.prev.jsonl")
-    lg = log.LoopLog(out / "loop.jsonl")
-    cfg = LoopConfig(rate_hz=job.rate_hz, kp=job.assist * robot.config.kp, kd=job.assist * robot.config.kd,
-                     emg_channels=tuple(range(len(myo.MUSCLES))), window=mm["window"],
-                     emg_buffer=int(S.EMG_HZ), velocity_window_s=0.004,
-                     limits=safety.Limits(max_velocity_dps=360.0))
-    loop = ControlLoop(act, enc, lg, cfg, emg=emg, decoder=None if job.oracle else decoder, gravity_fn=gravity_fn,
-                       reference_deg=np.asarray(robot.config.init_qpos_deg, float), aux=aux, features=features)
-    support, ticks, adapt_info = reps[0], [], {}
+
+def _preflight(ports: dict) -> None:
+    """Open and close every device link once (raises LinkLost / StreamLost with what to check)."""
+    for port in (ports["actuator"], ports["encoders"]):
+        boards.BoardLink(port).close()
+    for key, channels in (("emg", trigno.EMG_CHANNELS), ("aux", 9)):
+        trigno.StreamClient(*ports[key], channels).close()
+
+
+def _session(job, loop, decoder, adapt, plan, reps, adapt_at, end, t0, mm, cues=None):
+    """Tick the loop from t0 to `end`: record the support repetition, adapt beside the loop during the rest,
+    swap. Returns (tick records, adaptation info, "done" or why the loop stopped). `cues(text)` announces
+    each repetition (for a person on a real rig)."""
+    support, ticks, info = reps[0], [], {}
 
     def adapt_beside(x, y):
-        t0 = time.perf_counter()
+        t = time.perf_counter()
         new = jax.block_until_ready(adapt(decoder.params, x, y))
         decoder.swap(new)
-        adapt_info.update(seconds=time.perf_counter() - t0, swapped_at=rig.now())
+        info.update(seconds=time.perf_counter() - t, swapped_at=time.monotonic() - t0)
 
-    period = 1.0 / job.rate_hz
-    rig.start()
-    log_fn(f"session: {len(reps)} repetitions, {end:.0f} s in real time")
-    next_t = rig.t0
+    period, next_t, announced, thread = 1.0 / job.rate_hz, t0, set(), None
     try:
-        while (tp := rig.now()) < end:
-            if not job.oracle and tp >= support.t0 and decoder.record is None and not adapt_info:
+        while (tp := time.monotonic() - t0) < end:
+            cur = next((r for r in reps if r.t0 <= tp < r.t1), None)
+            if cues is not None and cur is not None and cur not in announced:
+                announced.add(cur)
+                cues(f"{tp:6.1f} s  {cur.phase} adaptation: task {1 if cur.task == 'track' else 2} ({cur.task}) "
+                     f"repetition {cur.index + 1}: start moving in {job.rest_s:.1f} s")
+            if not job.oracle and tp >= support.t0 and decoder.record is None and "support_windows" not in info:
                 decoder.record = []
             if tp >= support.t1 and decoder.record is not None:
                 windows, decoder.record = decoder.record, None
                 x, y = support_set(windows, ticks, job.support_windows, mm["horizon"], mm["target_stride"])
-                adapt_info["support_windows"] = len(x)
-            if tp >= adapt_at and "support_windows" in adapt_info and "thread" not in adapt_info:
-                adapt_info["thread"] = threading.Thread(target=adapt_beside, args=(x, y), daemon=True)
-                adapt_info["thread"].start()
+                info["support_windows"] = len(x)
+            if tp >= adapt_at and "support_windows" in info and thread is None:
+                thread = threading.Thread(target=adapt_beside, args=(x, y), daemon=True)
+                thread.start()
             if job.oracle:
                 loop.q_ref = np.rad2deg(plan(np.array([tp + ORACLE_LEAD_S]))[0][0])
             if tp >= 0:
                 ticks.append(loop.step())
             next_t += period
             time.sleep(max(0.0, next_t - time.monotonic()))
-        record = rig.finish()
-    finally:
-        rig.kill()
-        lg.close()
-        for c in (act, enc, emg, aux):
-            c.close()
-    thread = adapt_info.pop("thread", None)
+        stopped = "done"
+    except (boards.LinkLost, trigno.StreamLost) as e:  # as ControlLoop.run: zero pressure, log, report
+        stopped = f"stopped: {e}"
+        try:
+            loop.actuator.send(boards.pressure_payload(np.zeros(3)))
+        except boards.LinkLost:
+            stopped += " (actuator unreachable: its board's own timeout must vent)"
+        loop.log.write({"t": time.monotonic(), "tick": loop.ticks, "event": stopped})
+        loop.log.commit()
     if thread is not None:
         thread.join()
-    summary = _evaluate(job, robot, ctrl_model, record, rig.t0, reps, ticks, plan, adapt_info, adapt_at)
-    summary["user"] = {"index": user_id, **{k: user[k] for k in ("height_cm", "mass_kg", "posture")}}
-    summary["meta_epochs"], summary["small_data"] = job.meta_epochs, job.small_data
-    atomic_write(out / "summary.json", json.dumps(summary, indent=1).encode())
-    atomic_write(out / "repetitions.csv", _csv(summary["repetitions"]).encode())
-    atomic_write(out / "summary.md", (format_table(summary) + "\n").encode())
-    _plot(out / "session.png", out / "figure6.png", record, rig.t0, ticks, plan, reps, summary)
-    return summary
+    return ticks, info, stopped
 
 
 def _evaluate(job, robot, model, rec, t0, reps, ticks, plan, adapt_info, adapt_at) -> dict:
-    h = {"t": rec.t, "q": rec.q, "applied": rec.applied, "exo_torque": rec.exo_torque}
-    t_emg, emg = rec.emg_t, rec.emg
+    """Per-repetition metrics from what the host saw (encoders, commands, the EMG stream); the wearer's own
+    torque from the simulated rig's record (`rec`; None on a real rig: NaN)."""
     t_tick = np.array([r["t"] for r in ticks]) - t0
-    q_ref = np.array([r["q_ref"] for r in ticks])
     q_enc = np.array([r["q"] for r in ticks])
+    q_ref = np.array([r["q_ref"] for r in ticks])
+    exo_torque = np.array([r["cmd"] for r in ticks]) * np.asarray(robot.config.torque_per_psi)
+    emg_n = np.array([r.get("emg_n", 0) for r in ticks])
+    emg_ms = np.array([r.get("emg_ms", 0.0) for r in ticks])
     safety_ticks = np.array([r["safety"] is not None for r in ticks])
     hand_site, shoulder = robot._site["hand_load"], robot._body["upper_arm"]
 
@@ -301,22 +385,24 @@ def _evaluate(job, robot, model, rec, t0, reps, ticks, plan, adapt_info, adapt_a
         return d.site_xpos[:, hand_site], d.xpos[:, shoulder]
 
     up = -np.asarray(model.opt.gravity) / np.linalg.norm(np.asarray(model.opt.gravity))
+    hand_all, sh_all = (np.asarray(a) for a in kin(jnp.asarray(np.deg2rad(np.nan_to_num(q_enc)), jnp.float32)))
     rows = []
     for r in reps:
-        m = (h["t"] >= r.t0) & (h["t"] < r.t1)
-        me = (t_emg >= r.t0) & (t_emg < r.t1)
-        mt = (t_tick >= r.t0) & (t_tick < r.t1)
-        q_plan = plan(h["t"][m])[0]
-        sub = np.flatnonzero(m)[::5]  # 100 Hz for the hand
-        hand, sh = (np.asarray(a) for a in kin(jnp.asarray(h["q"][sub], jnp.float32)))
+        m = (t_tick >= r.t0) & (t_tick < r.t1) & np.isfinite(q_enc).all(axis=1)
+        q_plan = np.rad2deg(plan(t_tick[m])[0])
+        hand, sh = hand_all[m], sh_all[m]
+        human = np.nan
+        if rec is not None:
+            mh = (rec.t >= r.t0) & (rec.t < r.t1)
+            human = float(np.sqrt(np.mean(rec.applied[mh] ** 2)))
         row = {
             "phase": r.phase, "task": r.task, "rep": r.index,
-            "rms_emg_mv": float(np.sqrt(np.mean(emg[me] ** 2))),
-            "rms_human_torque_nm": float(np.sqrt(np.mean(h["applied"][m] ** 2))),
-            "rms_exo_torque_nm": float(np.sqrt(np.mean(h["exo_torque"][m] ** 2))),
-            "trajectory_mse_deg2": float(np.mean(np.rad2deg(h["q"][m] - q_plan) ** 2)),
-            "decoder_rmse_deg": float(np.sqrt(np.mean((q_ref[mt] - q_enc[mt]) ** 2))),
-            "safety_ticks": int(safety_ticks[mt].sum()),
+            "rms_emg_mv": float(np.sqrt(np.sum(emg_n[m] * emg_ms[m]) / max(1, np.sum(emg_n[m])))),
+            "rms_human_torque_nm": human,
+            "rms_exo_torque_nm": float(np.sqrt(np.mean(exo_torque[m] ** 2))),
+            "trajectory_mse_deg2": float(np.mean((q_enc[m] - q_plan) ** 2)),
+            "decoder_rmse_deg": float(np.sqrt(np.mean((q_ref[m] - q_enc[m]) ** 2))),
+            "safety_ticks": int(safety_ticks[m].sum()),
         }
         if r.task == "track":
             path, _ = (np.asarray(a) for a in kin(jnp.asarray(plan(np.linspace(r.t0, r.t1, 400))[0], jnp.float32)))
@@ -326,23 +412,24 @@ def _evaluate(job, robot, model, rec, t0, reps, ticks, plan, adapt_info, adapt_a
             row["failed"] = bool(row["outside_band"] > job.max_outside)
         else:
             hold0 = r.t0 + job.rest_s + job.move_s
-            th = h["t"][sub]
+            th = t_tick[m]
             held = (th >= hold0) & (th < hold0 + job.hold_s)
             height = (hand - sh) @ up
             row["min_height_in_hold_cm"] = float(100 * height[held].min())
             row["failed"] = bool(height[held].min() < 0.0)
         rows.append(row)
     swapped = adapt_info.get("swapped_at")
+    dt = np.diff(t_tick)
     return {
         "job": dataclasses.asdict(job), "repetitions": rows,
         "adaptation": {"support_windows": adapt_info.get("support_windows"), "seconds": adapt_info.get("seconds"),
                        "started_at_s": adapt_at, "swapped_at_s": swapped,
                        "swapped_before_after_phase": swapped is not None and swapped < adapt_at + job.adapt_rest_s},
-        "ticks": len(ticks), "tick_period_ms": {"mean": float(1e3 * np.diff(t_tick).mean()),
-                                                "sd": float(1e3 * np.diff(t_tick).std()),
-                                                "max": float(1e3 * np.diff(t_tick).max())},
-        "decoder_versions": sorted({r.get("decoder") for r in ticks}),
-        "plant_steps_skipped": rec.skipped, "encoder_frames_overflowed": rec.overflows,
+        "ticks": len(ticks), "tick_period_ms": {"mean": float(1e3 * dt.mean()), "sd": float(1e3 * dt.std()),
+                                                "max": float(1e3 * dt.max())},
+        "decoder_versions": sorted({r.get("decoder") for r in ticks} - {None}),
+        "plant_steps_skipped": None if rec is None else rec.skipped,
+        "encoder_frames_overflowed": None if rec is None else rec.overflows,
     }
 
 
@@ -366,7 +453,9 @@ def format_table(summary: dict) -> str:
     if summary["job"]["oracle"]:
         lines += ["", "Oracle reference (the displayed movement 52 ms ahead, no decoder): the table's upper bound."]
     else:
-        lines += ["", f"Adaptation: 2 inner steps on {a['support_windows']} windows of the first task-1 repetition, "
+        j = summary["job"]
+        lines += ["", f"Adaptation: {j['adapt_steps']} {j['adapt_optimizer']} steps at {j['adapt_lr']:g} on "
+                  f"{a['support_windows']} windows of the first task-1 repetition, "
                   f"{1e3 * a['seconds']:.0f} ms beside the loop; swapped in at {a['swapped_at_s']:.2f} s without "
                   f"stopping it."]
     lines += [f"Loop {summary['ticks']} ticks, period {tp['mean']:.2f} ± {tp['sd']:.2f} ms (max {tp['max']:.1f}); "
@@ -383,24 +472,25 @@ def _csv(rows: list[dict]) -> str:
     return f.getvalue()
 
 
-def _plot(session_path, fig6_path, rec, t0, ticks, plan, reps, summary) -> None:
+def _plot(session_path, fig6_path, t0, ticks, plan, reps, summary) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    h = {"t": rec.t, "q": rec.q}
     t_tick = np.array([r["t"] for r in ticks]) - t0
     q_ref = np.array([r["q_ref"] for r in ticks])
+    q_enc = np.array([r["q"] for r in ticks])
     fig, ax = plt.subplots(4, 1, figsize=(13, 9), sharex=True)
     for j in range(3):
-        ax[j].plot(h["t"], np.rad2deg(plan(h["t"])[0][:, j]), "k--", lw=1, label="displayed movement")
-        ax[j].plot(h["t"], np.rad2deg(h["q"][:, j]), lw=1.2, label="arm (encoders)")
+        ax[j].plot(t_tick, np.rad2deg(plan(t_tick)[0][:, j]), "k--", lw=1, label="displayed movement")
+        ax[j].plot(t_tick, q_enc[:, j], lw=1.2, label="arm (encoders)")
         ax[j].plot(t_tick, q_ref[:, j], lw=0.8, alpha=0.8, label="decoder reference")
         ax[j].set_ylabel(f"{exo3.JOINTS[j]} (deg)")
-    t_emg, emg = rec.emg_t, rec.emg
-    ax[3].plot(t_emg[::4], np.abs(emg[::4]).mean(1), lw=0.5, color="0.3")
-    ax[3].set(ylabel="|EMG| mean (mV)", xlabel="time (s)")
+    got = np.array([r.get("emg_n", 0) > 0 for r in ticks])
+    ax[3].plot(t_tick[got], np.sqrt([r["emg_ms"] for r, g in zip(ticks, got, strict=True) if g]), lw=0.5,
+               color="0.3")
+    ax[3].set(ylabel="EMG RMS per tick (mV)", xlabel="time (s)")
     for a in ax:
         for r in reps:
             a.axvspan(r.t0, r.t1, color="C2" if r.task == "lift" else "C0", alpha=0.06 if r.phase == "before" else 0.12)

@@ -77,7 +77,7 @@ class _Bar:
 
     def update(self, epoch: int, record) -> None:
         self._bar.update(epoch - self._bar.n)
-        if record is not None:
+        if record is not None and "test/before" in record:
             import numpy as np
 
             self._bar.set_postfix_str(f"test MSE before {np.mean(record['test/before']):.3f} "
@@ -270,28 +270,67 @@ def cmd_gait(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_bridge(args: argparse.Namespace) -> int:
-    if not args.sim:
-        print("error: only --sim runs today: the real-rig path (--port/--encoders/--emg) is not written yet; "
-              "bridge.boards.BoardLink and bridge.loop.ControlLoop are what it will use", file=sys.stderr)
-        return 2
-    from exolab import bridge_sim
+def _host_port(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"{text!r} is not HOST:PORT (e.g. 192.168.1.10:50043)")
+    return host, int(port)
 
+
+def cmd_bridge(args: argparse.Namespace) -> int:
+    real = [f for f in ("port", "encoders", "emg") if getattr(args, f)]
     try:
-        s = bridge_sim.run(bridge_sim.SimRig(seconds=args.seconds, rate_hz=args.rate, load_kg=args.load_kg,
-                                             delay_margin_ms=tuple(args.delay_margin_ms), out=args.out))
-    except (ValueError, FileNotFoundError) as e:
+        if real and args.sim:
+            raise ValueError("--sim runs simulated devices; leave out --port/--encoders/--emg, or drop --sim")
+        if real and len(real) < 3:
+            missing = sorted({"port", "encoders", "emg"} - set(real))
+            raise ValueError(f"the real rig needs --port, --encoders and --emg; missing: --{', --'.join(missing)}")
+        if not real and not args.sim:
+            raise ValueError("say where the devices are: --sim (simulated rig), or --port/--encoders/--emg")
+        if args.experiment == "tracking":
+            if real:
+                raise ValueError("--experiment tracking compares the bridge with pure simulation: --sim only")
+            return _bridge_tracking(args)
+        from exolab import bridge_personalize as BP
+
+        ports = None
+        if real:
+            emg = _host_port(args.emg)
+            aux = _host_port(args.aux) if args.aux else (emg[0], 50044)
+            ports = {"actuator": args.port, "encoders": args.encoders, "emg": emg, "aux": aux}
+        job = BP.OnlineJob(small_data=args.small_data, meta_epochs=args.meta_epochs, reps_task1=args.reps_task1,
+                           reps_task2=args.reps_task2, rate_hz=args.rate or 100.0,
+                           load_kg=2.0 if args.load_kg is None else args.load_kg, oracle=args.oracle,
+                           adapt_steps=args.adapt_steps, adapt_optimizer=args.adapt_optimizer, adapt_lr=args.adapt_lr,
+                           seed=args.seed, out=args.out or "runs/bridge_personalize")
+        bar = _Bar("meta-training", job.meta_epochs)
+        s = BP.run(job, progress=lambda e, n, r: bar.update(e, r), ports=ports)
+        bar.close()
+    except (ValueError, FileNotFoundError, TimeoutError, ConnectionError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    print(BP.format_table(s))
+    print(f"wrote {job.out}: summary.md, summary.json, repetitions.csv, loop.jsonl, session.png, figure6.png"
+          + ("" if s["stopped"] == "done" else f"\nthe loop {s['stopped']}"))
+    return 0 if s["stopped"] == "done" else 1
+
+
+def _bridge_tracking(args: argparse.Namespace) -> int:
+    from exolab import bridge_sim
+
+    out = args.out or "runs/bridge_sim"
+    rate = args.rate or 250.0
+    s = bridge_sim.run(bridge_sim.SimRig(seconds=args.seconds, rate_hz=rate, load_kg=args.load_kg or 0.0,
+                                         delay_margin_ms=tuple(args.delay_margin_ms), out=out))
     fmt = lambda v: " / ".join(f"{x:.1f}" for x in v)  # noqa: E731
-    print(f"exo3 through the bridge ({args.rate:g} Hz loop, pty links, {s['ticks']} ticks, tick period "
+    print(f"exo3 through the bridge ({rate:g} Hz loop, pty links, {s['ticks']} ticks, tick period "
           f"{s['tick_period_ms']['mean']:.2f} ± {s['tick_period_ms']['sd']:.2f} ms)")
     print(f"tracking RMSE (deg, shoulder flexion / abduction / elbow): bridge {fmt(s['hil_rmse_deg'])}; "
           f"pure simulation {fmt(s['sim_rmse_deg'])}")
     for d, v in s["sim_rmse_deg_with_extra_delay_ms"].items():
         print(f"  pure simulation with {d} ms more actuation delay: {fmt(v)}")
     print(f"encoder frames {s['encoder_frames']} (lost {s['encoder_frames_lost']}), acknowledgements {s['acks']}, "
-          f"plant steps skipped {s['plant_steps_skipped']}; wrote {args.out}")
+          f"plant steps skipped {s['plant_steps_skipped']}; wrote {out}")
     return 0
 
 
@@ -479,23 +518,48 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(fn=cmd_gait)
     br = sub.add_parser(
         "bridge",
-        help="the hardware bridge's control loop, hardware-in-the-loop on a simulated exo3 (--sim)",
-        description="Runs bridge.loop.ControlLoop (framed serial links, safety layer, watchdog, fsync'ed log) "
-        "against simulated actuator and encoder boards on pty pairs, driven by the MJX exo3 with a passive arm, "
-        "following a minimum-jerk reach-and-return with the study's PD (Kp 32, Kd 4.5) + gravity compensation; "
-        "compares the tracking with the same law in pure simulation, with and without added actuation delay. "
-        "Writes summary.json, loop.jsonl and tracking.png to --out.",
+        help="the hardware bridge: the study's online personalisation on a simulated rig (--sim) or a real one",
+        description="Runs bridge.loop.ControlLoop (framed serial links to the actuator and encoder boards, the "
+        "Trigno EMG/IMU stream, safety layer, watchdog, fsync'ed log) with the myoelectric decoder in the loop. "
+        "--experiment personalize (default): meta-train the decoder on 6 simulated users (checkpoints in --out "
+        "are reused), then a new user does task 1 (follow a displayed reach, hand within a 2 cm band) and task 2 "
+        "(lift 2 kg onto a shoulder-level surface); the first repetition is the support set, 2 gradient steps "
+        "run beside the loop and the new parameters are swapped in without stopping it; both tasks again. "
+        "Reports the study's Figure 6: RMS EMG, RMS torque, trajectory MSE and failures, before vs after. With "
+        "--sim the user is simulated (MJX exo3 + the dataset's EMG model) in a device process behind ptys and "
+        "TCP; with --port/--encoders/--emg the same host side talks to the real rig and prints the task cues. "
+        "--experiment tracking: the PD + gravity law alone through the bridge vs pure simulation (--sim).",
     )
-    br.add_argument("--sim", action="store_true", help="simulated boards and exo3 (the only mode today)")
-    br.add_argument("--port", help="actuator board serial port, e.g. /dev/ttyACM0 (real rig: not written yet)")
-    br.add_argument("--encoders", help="encoder board serial port, e.g. /dev/ttyACM1 (real rig: not written yet)")
-    br.add_argument("--emg", help="Trigno base station HOST:PORT (real rig: not written yet)")
-    br.add_argument("--seconds", type=float, default=4.0, help="length of the reach and return (default: %(default)s)")
-    br.add_argument("--rate", type=float, default=250.0, help="control-loop rate, Hz (default: %(default)s)")
-    br.add_argument("--load-kg", type=float, default=0.0, help="load in the hand (default: %(default)s)")
+    br.add_argument("--sim", action="store_true", help="simulated devices (boards on ptys, Trigno on TCP)")
+    br.add_argument("--port", help="real rig: the actuator board's serial port, e.g. /dev/ttyACM0")
+    br.add_argument("--encoders", help="real rig: the encoder board's serial port, e.g. /dev/ttyACM1")
+    br.add_argument("--emg", help="real rig: the Trigno EMG stream as HOST:PORT (its SDK's 50043)")
+    br.add_argument("--aux", help="real rig: the IMU stream as HOST:PORT, 9 gyroscope channels (default: "
+                    "the EMG host, port 50044)")
+    br.add_argument("--experiment", default="personalize", choices=("personalize", "tracking"),
+                    help="(default: %(default)s)")
+    br.add_argument("--meta-epochs", type=int, default=100, help="personalize: meta-training epochs "
+                    "(default: %(default)s, as `exolab personalize`)")
+    br.add_argument("--reps-task1", type=int, default=3, help="personalize: task-1 repetitions per phase, the "
+                    "first of them the support set (default: %(default)s)")
+    br.add_argument("--reps-task2", type=int, default=5, help="personalize: task-2 repetitions per phase "
+                    "(default: %(default)s, the study's)")
+    br.add_argument("--adapt-steps", type=int, default=2, help="personalize: gradient steps of the adaptation "
+                    "beside the loop (default: %(default)s, the study's inner loop)")
+    br.add_argument("--adapt-optimizer", default="sgd", choices=("sgd", "adam"), help="(default: %(default)s)")
+    br.add_argument("--adapt-lr", type=float, default=3e-4, help="(default: %(default)s)")
+    br.add_argument("--oracle", action="store_true", help="personalize: the displayed movement itself as the "
+                    "reference instead of the decoder (the upper bound)")
+    br.add_argument("--small-data", action="store_true", help="personalize: meta-train on the quick simulated "
+                    "dataset")
+    br.add_argument("--seed", type=int, default=0, help="(default: %(default)s)")
+    br.add_argument("--seconds", type=float, default=4.0, help="tracking: length of the reach and return "
+                    "(default: %(default)s)")
+    br.add_argument("--rate", type=float, help="control-loop rate, Hz (default: 100 personalize, 250 tracking)")
+    br.add_argument("--load-kg", type=float, help="load in the hand (default: 2 in task 2, 0 for tracking)")
     br.add_argument("--delay-margin-ms", type=_csv(float), default=[5.0, 10.0, 20.0],
-                    help="extra actuation delays to try in pure simulation (default: 5,10,20; '' for none)")
-    br.add_argument("--out", default="runs/bridge_sim", help="output folder (default: %(default)s)")
+                    help="tracking: extra actuation delays to try in pure simulation (default: 5,10,20)")
+    br.add_argument("--out", help="output folder (default: runs/bridge_personalize or runs/bridge_sim)")
     br.set_defaults(fn=cmd_bridge)
     s = sub.add_parser(
         "simulate",

@@ -9,7 +9,7 @@
   the first 9 on the study's muscles) and, on a second port, the three IMUs' gyroscopes (9 channels, deg/s).
 The host process sees only the pty paths and TCP ports (`.ports`), as it would see real devices; its clock
 and the rig's are both CLOCK_MONOTONIC, so `.now()` is the rig's plant time. `finish()` waits for the end
-and returns what the plant did at 500 Hz and every EMG sample served (`Record`).
+and returns what the plant did at 500 Hz (`Record`: the wearer's torque, which no real rig measures).
 """
 
 from __future__ import annotations
@@ -41,11 +41,8 @@ class RigSpec:
 @dataclasses.dataclass
 class Record:
     t: np.ndarray  # (T,) plant time of each simulated 2 ms step
-    applied: np.ndarray  # (T, 3) the wearer's joint torque, N·m
-    q: np.ndarray  # (T, 3) rad
-    exo_torque: np.ndarray  # (T, 3) N·m
-    emg_t: np.ndarray  # (N,) plant time of each EMG sample served
-    emg: np.ndarray  # (N, 9) mV
+    applied: np.ndarray  # (T, 3) the wearer's joint torque, N·m (what no real rig measures)
+    q: np.ndarray  # (T, 3) joint angles, rad
     skipped: int  # 2 ms steps the plant skipped because it fell more than a chunk behind
     overflows: int  # encoder frames lost while the host was not reading
 
@@ -66,7 +63,6 @@ class _Plant:
         self.spec, self.robot, self.dt = spec, robot, robot.config.ctrl_dt
         self.models = {kg: myo_online.user_model(robot, spec.user, spec.traits, kg) for kg in (0.0, spec.load_kg)}
         self.emd = float(spec.traits["emd"])
-        k = jnp.asarray(robot.config.torque_per_psi, jnp.float32)
 
         def chunk(model, state, plan_now, plan_ahead, pressure, n):
             def body(s, inp):
@@ -75,7 +71,7 @@ class _Plant:
                 ahead = myo_online.human_torque(robot, model, s.data, eq, eqd, self.emd, spec.assist)
                 s2 = robot.step_with(model, s.replace(data=s.data.replace(qfrc_applied=applied)), pressure)
                 s2 = jax.tree.map(lambda a, b: jnp.where(i < n, a, b), s2, s)
-                return s2, (applied, ahead, s2.data.qpos, s2.obs[6:15], k * s2.info["pressure"])
+                return s2, (applied, ahead, s2.data.qpos, s2.obs[6:15])
 
             return jax.lax.scan(body, state, (jnp.arange(self.CHUNK), plan_now, plan_ahead))
 
@@ -86,11 +82,10 @@ class _Plant:
         for _ in range(2):  # compile before the clock starts (reset and stepped states differ in types)
             self.state, _ = self._chunk(self.models[0.0], self.state, z, z, np.zeros(3, np.float32), 0)
         self.q_deg = np.rad2deg(np.asarray(self.state.data.qpos))
-        self.hist = {k: [] for k in ("t", "applied", "ahead", "q", "gyro", "exo_torque")}
+        self.hist = {k: [] for k in ("t", "applied", "ahead", "q", "gyro")}
         self.lock = threading.Lock()
         self.steps = self.skipped = 0
         self.emg_synth = myo_online.EmgSynth(spec.traits, spec.myo_cfg, seed=spec.user["seed"] + 17)
-        self.emg_out: list[tuple[float, np.ndarray]] = []
         self.S, self.trigno = S, trigno
         self.actuator = boards.SimulatedBoard("actuator")
         self.encoders = boards.SimulatedBoard("encoder", lambda: self.q_deg, rate_hz=S.ENCODER_HZ)
@@ -139,7 +134,6 @@ class _Plant:
     def _emg_source(self, n: int) -> np.ndarray:
         t = self.now() - (n - 1 - np.arange(n)) / self.S.EMG_HZ
         emg = self.emg_synth(self._recent("ahead", t, 3))
-        self.emg_out.append((t, emg))
         out = np.zeros((n, self.trigno.EMG_CHANNELS), np.float32)
         out[:, : emg.shape[1]] = emg
         return out
@@ -151,10 +145,7 @@ class _Plant:
     def record(self) -> Record:
         with self.lock:
             h = {k: np.concatenate(v) for k, v in self.hist.items()}
-        emg_t = np.concatenate([t for t, _ in self.emg_out]) if self.emg_out else np.zeros(0)
-        emg = np.concatenate([e for _, e in self.emg_out]) if self.emg_out else np.zeros((0, 9), np.float32)
-        return Record(h["t"], h["applied"], h["q"], h["exo_torque"], emg_t, emg, int(self.skipped),
-                      int(self.encoders.overflows))
+        return Record(h["t"], h["applied"], h["q"], int(self.skipped), int(self.encoders.overflows))
 
     def close(self) -> None:
         self.emg_base.close()
@@ -185,9 +176,15 @@ class RigProcess:
         ctx = mp.get_context("spawn")  # JAX's threads do not survive fork
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(target=_main, args=(child, spec), daemon=True)
-        self._proc.start()
-        self.ports = self._receive(ready_timeout_s)
-        self.end_s = spec.end_s
+        self._proc.start()  # it builds and compiles while the host does the same
+        self._ports, self._timeout, self.end_s = None, ready_timeout_s, spec.end_s
+
+    @property
+    def ports(self) -> dict:
+        """The devices' pty paths and TCP ports (waits until the rig is ready)."""
+        if self._ports is None:
+            self._ports = self._receive(self._timeout)
+        return self._ports
 
     def _receive(self, timeout_s: float):
         if not self._conn.poll(timeout_s):
@@ -198,9 +195,9 @@ class RigProcess:
             raise msg
         return msg
 
-    def start(self) -> float:
-        """Start the rig's clock `START_DELAY_S` from now; returns its t0 (monotonic)."""
-        self.t0 = time.monotonic() + START_DELAY_S
+    def start(self, at: float | None = None) -> float:
+        """Start the rig's clock at monotonic time `at` (default: `START_DELAY_S` from now); returns it."""
+        self.t0 = time.monotonic() + START_DELAY_S if at is None else at
         self._conn.send(self.t0)
         return self.t0
 

@@ -98,6 +98,35 @@ def test_emg_decoder_sets_the_reference_and_a_late_decoder_is_overridden(rig):
     base.close()
 
 
+def test_features_see_every_stream_and_a_silent_imu_stream_zeroes_the_command(rig):
+    act, enc, plant, (a, e), lg, path = rig
+    emg_base = trigno.SimulatedBase(lambda n: np.full((n, 16), 0.5, np.float32))
+    aux_base = trigno.SimulatedBase(lambda n: np.full((n, 9), 3.0, np.float32), 9, trigno.AUX_HZ)
+    emg = trigno.StreamClient("127.0.0.1", emg_base.port)
+    aux = trigno.StreamClient("127.0.0.1", aux_base.port, 9)
+    seen = []
+
+    def features(e, x, q):  # newest samples last; the decoder gets what this returns
+        seen.append((e.shape, x.shape, q.shape, float(x[-1, 0]), float(e[-1, 0])))
+        return np.concatenate([e[-10:, :2], x[-10:, :2]], axis=1)
+
+    cfg = LoopConfig(window=48, emg_buffer=200, aux_buffer=30, encoder_buffer=40, emg_channels=(0, 1, 2, 3))
+    loop = ControlLoop(a, e, lg, cfg, emg=emg, aux=aux, features=features,
+                       decoder=lambda w: np.array([w[:, 2:].mean() * 10.0, w[:, :2].mean(), 0.0]))
+    loop.run(0.4)
+    assert seen and seen[-1][:3] == ((200, 4), (30, 9), (40, 3)) and seen[-1][3:] == (3.0, 0.5)
+    np.testing.assert_allclose(loop.q_ref, [30.0, 0.5, 0.0])
+    records = log.read(path)
+    assert all(r["emg_n"] >= 0 for r in records) and sum(r["emg_n"] for r in records) > 0.3 * 1925
+    assert any(r["emg_n"] and abs(r["emg_ms"] - 0.25) < 1e-6 for r in records)  # mean square of 0.5 mV
+    aux_base.stall()
+    loop.run(0.3)
+    last = log.read(path)[-1]
+    assert last["safety"] == "silent: aux" and last["cmd"] == [0.0, 0.0, 0.0]
+    for c in (emg, aux, emg_base, aux_base):
+        c.close()
+
+
 def test_decoder_window_mismatch_is_refused(rig):
     act, enc, plant, (a, e), lg, path = rig
     base = trigno.SimulatedBase(lambda n: np.zeros((n, 16), np.float32))

@@ -1,16 +1,20 @@
-"""`exolab bridge --sim`: the bridge's control loop drives the MJX exo3 through simulated boards on pty pairs."""
+"""`exolab bridge --sim --experiment tracking`: the bridge's control loop drives the MJX exo3 through simulated
+boards on pty pairs; and what the bridge command says about bad device arguments."""
 
 import json
 
 import numpy as np
+import pytest
 
 from bridge import log
 from exolab.cli import main
 
 
+@pytest.mark.slow  # ~45 s; tests/test_bridge_personalize.py runs the same links, loop and plant in the default suite
 def test_bridge_sim_runs_hardware_in_the_loop(tmp_path, capsys):
     out = tmp_path / "hil"
-    assert main(["bridge", "--sim", "--seconds", "1.5", "--delay-margin-ms", "", "--out", str(out)]) == 0
+    assert main(["bridge", "--sim", "--experiment", "tracking", "--seconds", "1.5", "--delay-margin-ms", "",
+                 "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
     # real time on a loaded 2-core CI machine is approximate: the loop keeps most of its 250 Hz ticks and the
     # plant most of its 2 ms steps (the summary reports both exactly)
@@ -26,6 +30,14 @@ def test_bridge_sim_runs_hardware_in_the_loop(tmp_path, capsys):
     assert "pure simulation" in capsys.readouterr().out
 
 
-def test_bridge_without_sim_says_what_exists(capsys):
-    assert main(["bridge", "--port", "/dev/ttyACM0"]) == 2
-    assert "only --sim" in capsys.readouterr().err
+@pytest.mark.parametrize("argv, says", [
+    ([], "--sim (simulated rig), or --port/--encoders/--emg"),
+    (["--port", "/dev/ttyACM0"], "missing: --emg, --encoders"),
+    (["--sim", "--emg", "h:1"], "leave out --port/--encoders/--emg"),
+    (["--port", "a", "--encoders", "b", "--emg", "nohost"], "is not HOST:PORT"),
+    (["--port", "a", "--encoders", "b", "--emg", "h:1", "--experiment", "tracking"], "--sim only"),
+    (["--sim", "--adapt-steps", "0"], "adapt_steps must be ≥ 1"),
+])
+def test_bridge_says_what_is_wrong_with_its_devices(argv, says, capsys):
+    assert main(["bridge", *argv]) == 2
+    assert says in capsys.readouterr().err

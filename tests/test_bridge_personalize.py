@@ -1,0 +1,179 @@
+"""The online personalisation experiment: the simulated wearer's online EMG and features against the offline
+pipeline, the session's plan and support set, and the whole experiment through the bridge on a simulated rig."""
+
+import json
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from bridge import log
+from exolab import bridge_personalize as BP
+from tasks import myo, myo_online
+from tasks import signals as S
+
+
+@pytest.fixture(scope="module")
+def user():
+    cfg = myo.small_config()
+    u = myo.sample_users(jax.random.PRNGKey(0), cfg.n_users)[1]
+    return u, myo.user_traits(u, cfg), cfg
+
+
+def test_streamed_emg_has_the_offline_generators_amplitude_in_any_chunking(user):
+    u, traits, cfg = user
+    tau = np.tile([[8.0, 3.0, 4.0]], (int(4 * S.EMG_HZ), 1))  # constant human torque, 4 s
+    offline = myo._emg(np.random.default_rng(1), tau, S.EMG_HZ, len(tau), traits, 0.5, 0, cfg)
+    synth = myo_online.EmgSynth(traits, cfg, seed=3, session=0, fatigue=0.5)
+    sizes = np.random.default_rng(0).integers(1, 9, size=len(tau))
+    edges = np.minimum(np.cumsum(sizes), len(tau))
+    chunks, start = [], 0
+    for end in edges[edges > 0]:
+        if end > start:
+            chunks.append(synth(tau[start:end]))
+            start = end
+    online = np.concatenate(chunks)
+    assert online.shape == offline.shape == (len(tau), 9) and online.dtype == np.float32
+    rms = lambda x: np.sqrt(np.mean(x[int(S.EMG_HZ):] ** 2, axis=0))  # noqa: E731  (after the filters settle)
+    np.testing.assert_allclose(rms(online), rms(offline), rtol=0.1)
+    spec = lambda x: np.abs(np.fft.rfft(x[int(S.EMG_HZ):, 0])) ** 2  # noqa: E731
+    f = np.fft.rfftfreq(len(tau) - int(S.EMG_HZ), 1 / S.EMG_HZ)
+    centroid = lambda p: np.sum(f * p) / np.sum(p)  # noqa: E731
+    assert abs(centroid(spec(online)) - centroid(spec(offline))) < 15.0  # Hz: the same carrier bands
+    with pytest.raises(ValueError, match="session must be in"):
+        myo_online.EmgSynth(traits, cfg, seed=0, session=cfg.n_sessions)
+
+
+def test_window_features_match_the_offline_pipeline_away_from_the_buffer_edge(user):
+    u, traits, cfg = user
+    n = int(3 * S.EMG_HZ)
+    t = np.arange(n) / S.EMG_HZ
+    tau = np.stack([10 * np.sin(2 * np.pi * 0.5 * t) + 10, 2 + 0 * t, 5 * (1 + np.cos(2 * np.pi * 0.7 * t))], 1)
+    emg = myo_online.EmgSynth(traits, cfg, seed=0)(tau)
+    ti, te = np.arange(int(3 * S.IMU_HZ)) / S.IMU_HZ, np.arange(int(3 * S.ENCODER_HZ)) / S.ENCODER_HZ
+    gyro = np.stack([40 * np.sin(2 * np.pi * 0.5 * ti + k) for k in range(9)], 1)
+    enc = np.stack([0.5 + 0.3 * np.sin(2 * np.pi * 0.4 * te + k) for k in range(3)], 1)
+    fused, _ = myo.process_repetition(emg, gyro, enc)
+    end_s = 2.5  # the window ends here; the host has seen only the streams up to now
+    e_end, i_end, q_end = int(end_s * S.EMG_HZ), int(end_s * S.IMU_HZ), int(end_s * S.ENCODER_HZ)
+    x = myo_online.window_features(emg[e_end - 1925:e_end], gyro[i_end - 150:i_end],
+                                   np.rad2deg(enc[q_end - 500:q_end]), 481)
+    ref = fused[e_end - 481:e_end]
+    assert x.shape == (481, 21) and x.dtype == np.float32
+    first = slice(0, 240)  # the older half of the window: the zero-phase filters' end effects have faded
+    env_err = np.abs(x[first, :9] - ref[first, :9]).mean() / np.abs(ref[first, :9]).mean()
+    assert env_err < 0.1, env_err
+    np.testing.assert_allclose(x[:, 18:], ref[:, 18:], atol=0.01)  # joint angles, rad
+    gyr_err = np.abs(x[first, 9:18] - ref[first, 9:18]).mean() / np.abs(ref[first, 9:18]).mean()
+    assert gyr_err < 0.1, gyr_err
+    with pytest.raises(ValueError, match="at least 481 EMG samples"):
+        myo_online.window_features(emg[:100], gyro, enc, 481)
+
+
+def test_plan_starts_and_ends_at_rest_holds_the_goal_and_its_velocity_is_its_derivative():
+    job = BP.OnlineJob(reps_task1=2, reps_task2=1, move_s=0.5, rest_s=0.3, hold_s=0.4, settle_s=1.0)
+    reps, adapt_at, end = BP.timeline(job)
+    assert [(r.phase, r.task) for r in reps] == [("before", "track")] * 2 + [("before", "lift")] + \
+        [("after", "track")] * 2 + [("after", "lift")]
+    assert reps[3].t0 == pytest.approx(adapt_at + job.adapt_rest_s) and end > reps[-1].t1
+    start = (0.0, 0.0, 10.0)
+    plan = BP.Plan(tuple(reps), start, job.move_s, job.rest_s, job.hold_s)
+    t = np.linspace(0, end, 5000)
+    q, qd = plan(t)
+    np.testing.assert_allclose(np.rad2deg(plan(np.array([0.0, reps[0].t0 + 0.1, reps[2].t1 - 0.01]))[0]),
+                               [start] * 3, atol=1e-6)
+    hold = reps[2].t0 + job.rest_s + job.move_s + job.hold_s / 2
+    np.testing.assert_allclose(np.rad2deg(plan(np.array([hold]))[0][0]), BP.TASK_GOALS_DEG["lift"], atol=1e-6)
+    np.testing.assert_allclose(np.gradient(q, t, axis=0), qd, atol=0.05 * np.abs(qd).max())
+
+
+def test_support_set_pairs_each_window_with_the_angles_read_after_it():
+    ticks = [{"t": 10.0 + 0.01 * i, "q": [0.0, 2.0 * i, 30.0]} for i in range(200)]  # deg; joint 1 ramps 200°/s
+    windows = [(10.0 + 0.016 * j, np.full((481, 21), j, np.float32)) for j in range(120)]
+    x, y = BP.support_set(windows, ticks, 32, horizon=100, stride=20)
+    assert x.shape == (32, 481, 21) and y.shape == (32, 5, 3)
+    j = x[:, 0, 0].astype(int)
+    assert j[0] == 0 and np.all(np.diff(j) > 0)  # spread over the repetition, in order
+    t_win = 10.0 + 0.016 * j
+    expect = np.deg2rad(200.0 * (t_win[:, None] - 10.0 + np.arange(0, 100, 20)[None] / S.EMG_HZ))
+    np.testing.assert_allclose(y[..., 1], expect, atol=1e-5)
+    np.testing.assert_allclose(y[..., 2], np.deg2rad(30.0), atol=1e-6)
+    with pytest.raises(ValueError, match="fewer than support_windows=500"):
+        BP.support_set(windows, ticks, 500, 100, 20)
+
+
+def _untrained_meta_model(user):
+    """The meta-model's interface with an untrained decoder: the plumbing test needs no meta-training."""
+    from learners.maml import MAMLConfig, decoder_predict, make_maml
+    from learners.networks.decoders import make_decoder
+
+    u, traits, cfg = user
+    dec = make_decoder("attention_cnn_lstm", 5, 3)
+    params = dec.init(jax.random.PRNGKey(0), np.zeros((481, 21), np.float32))
+    sig = (np.r_[np.full(9, 0.05), np.zeros(9), np.full(3, 0.5)].astype(np.float32),
+           np.r_[np.full(9, 0.05), np.full(9, 50.0), np.full(3, 0.5)].astype(np.float32))
+    tgt = (np.full(3, 0.5, np.float32), np.full(3, 0.3, np.float32))
+    return {"dec": dec, "params": params, "norm": (sig, tgt), "maml": make_maml(MAMLConfig(), decoder_predict(dec)),
+            "myo_cfg": cfg, "user_id": 1, "user": u, "traits": traits, "window": 481, "horizon": 100,
+            "target_stride": 20}
+
+
+def test_online_personalisation_runs_through_the_bridge_and_swaps_parameters_without_stopping(tmp_path, user):
+    job = BP.OnlineJob(reps_task1=1, reps_task2=1, move_s=0.6, rest_s=0.35, hold_s=0.4, settle_s=1.0,
+                       adapt_rest_s=1.5, support_windows=16, out=str(tmp_path / "online"))
+    lines = []
+    s = BP.run(job, mm=_untrained_meta_model(user), log_fn=lines.append)
+    out = tmp_path / "online"
+    for name in ("summary.json", "summary.md", "repetitions.csv", "loop.jsonl", "session.png", "figure6.png"):
+        assert (out / name).exists(), name
+    assert s["stopped"] == "done" and json.loads((out / "summary.json").read_text())["ticks"] == s["ticks"]
+    a = s["adaptation"]
+    assert a["support_windows"] == 16 and a["swapped_before_after_phase"] and s["decoder_versions"] == [0, 1]
+    records = [r for r in log.read(out / "loop.jsonl") if "cmd" in r]
+    assert len(records) == s["ticks"]
+    # the loop never stopped for the swap: no gap in its ticks around it, and version 1 only after it
+    t = np.array([r["t"] for r in records])
+    v = np.array([r["decoder"] for r in records])
+    first_new = np.argmax(v == 1)
+    assert v[first_new:].min() == 1 and v[:first_new].max() == 0
+    assert np.diff(t[max(0, first_new - 50): first_new + 50]).max() < 0.1
+    # real time on a loaded 2-core machine is approximate: most of the 100 Hz ticks, most plant steps
+    _, _, end = BP.timeline(job)
+    assert s["ticks"] > 0.6 * end * job.rate_hz and s["plant_steps_skipped"] < 0.25 * end / 0.002
+    assert all(np.all(np.abs(r["cmd"]) <= 40.0) for r in records)
+    rows = s["repetitions"]
+    assert [(r["phase"], r["task"]) for r in rows] == [("before", "track"), ("before", "lift"),
+                                                       ("after", "track"), ("after", "lift")]
+    for r in rows:
+        assert r["rms_emg_mv"] > 0.01 and r["rms_human_torque_nm"] > 0.5, r  # the wearer worked, EMG flowed
+        assert np.isfinite([r[k] for k, _ in BP.METRICS]).all(), r
+    assert "task 1 (track) before" in (out / "summary.md").read_text()
+
+
+@pytest.mark.slow  # ~60 s: the same session as above, but the host is given the devices as a real rig's
+def test_the_real_rig_path_talks_to_devices_it_did_not_start(tmp_path, user):
+    from exolab.online_rig import RigProcess, RigSpec
+
+    job = BP.OnlineJob(reps_task1=1, reps_task2=1, move_s=0.6, rest_s=0.35, hold_s=0.4, settle_s=1.0,
+                       adapt_rest_s=1.5, support_windows=16, out=str(tmp_path / "real"))
+    mm = _untrained_meta_model(user)
+    reps, _, end = BP.timeline(job)
+    plan = BP.Plan(tuple(reps), (0.0, 0.0, 10.0), job.move_s, job.rest_s, job.hold_s)
+    lifts = tuple((r.t0, r.t1) for r in reps if r.task == "lift")
+    rig = RigProcess(RigSpec(mm["user"], mm["traits"], mm["myo_cfg"], plan, lifts, 2.0, job.assist, end + 30.0))
+    p = rig.ports
+    ports = {"actuator": p["actuator"], "encoders": p["encoders"], "emg": ("127.0.0.1", p["emg"]),
+             "aux": ("127.0.0.1", p["aux"])}
+    lines = []
+    try:
+        t0 = rig.start(at=time.monotonic() + 25.0)  # the host compiles first; the wearer follows the cues
+        s = BP.run(job, mm=mm, ports=ports, t0=t0, log_fn=lines.append)
+    finally:
+        rig.kill()
+    assert s["stopped"] == "done" and s["decoder_versions"] == [0, 1]
+    assert sum("repetition 1: start moving" in line for line in lines) == 4  # a cue per repetition
+    rows = s["repetitions"]
+    assert all(np.isnan(r["rms_human_torque_nm"]) for r in rows)  # no real rig measures the wearer's torque
+    assert all(r["rms_emg_mv"] > 0.01 and np.isfinite(r["trajectory_mse_deg2"]) for r in rows)
+    assert s["plant_steps_skipped"] is None
