@@ -2,7 +2,9 @@
 
 1. Exported decoder: the attention CNN-LSTM (untrained parameters; the cost does not depend on their values)
    exported with `learners.export.save` and loaded with `load`, one (481, 21) window per call (250 ms of
-   EMG + IMU features) — the study required < 10 ms; the aim is < 1 ms.
+   EMG + IMU features) — the study required < 10 ms; the aim is < 1 ms. Then the same with the window's
+   features computed from 1 s of raw streams first (`tasks.myo_online.window_features`), as the online
+   personalisation's loop does.
 2. Control loop: `bridge.loop.ControlLoop` against simulated actuator and encoder boards on pty pairs at
    the encoders' 500 Hz, EMG-free; the time one tick takes (read, control, safety, fsync'ed log, send) and
    the jitter of the tick period; plus the command → acknowledgement round trip over the pty.
@@ -26,6 +28,7 @@ from bridge import boards, framing, log
 from bridge.loop import ControlLoop, LoopConfig
 from learners import export
 from learners.networks.decoders import make_controller_fn, make_decoder
+from tasks import myo_online
 
 
 def _ms(x) -> str:
@@ -53,6 +56,15 @@ def main() -> None:
         f(window)
         times.append(time.perf_counter() - t0)
     print(f"exported {args.decoder} decoder, one (481, 21) window: {_ms(times)} (study limit 10 ms)")
+    rng = np.random.default_rng(0)
+    emg, gyro, enc_deg = rng.normal(0, 0.05, (1925, 9)), rng.normal(0, 30, (150, 9)), rng.normal(30, 5, (500, 3))
+    times = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        f(myo_online.window_features(emg, gyro, enc_deg))
+        times.append(time.perf_counter() - t0)
+    print(f"window features from 1 s of raw streams (zero-phase envelope, gyro, encoders) + the decoder: "
+          f"{_ms(times)}")
 
     act = boards.SimulatedBoard("actuator")
     enc = boards.SimulatedBoard("encoder", lambda: np.array([10.0, 5.0, 20.0]), rate_hz=500)

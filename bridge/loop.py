@@ -10,8 +10,10 @@ Each tick (`step`, at `rate_hz`):
 3. pressure = Kp (q_ref − q) − Kd q̇ + gravity_fn(q) (the study's Kp = 32, Kd = 4.5, psi per rad and per rad/s);
 4. zero pressure while any link is silent past its timeout or the decoder was late; `safety.clamp` always;
 5. log the tick (`LoopLog.write` + `commit`, fsync'ed: angles, velocity, reference, command, safety reason,
-   the EMG samples that arrived and their mean square) and only then send the command: nothing acted on is
-   ever missing from the log.
+   the number of EMG samples that arrived and their mean square) with every raw sample that arrived in it
+   (`LoopLog.samples`: encoder frames as 3 angles in deg + the board clock in µs split into its high and
+   low 16 bits, EMG and AUX frames as the stream sent them), and only then send the command: nothing acted
+   on is ever missing from the log.
 A lost board (`LinkLost`) or EMG stream (`StreamLost`) ends the loop: zero pressure is sent if the actuator
 link still works, the reason is logged, and `run` returns it.
 """
@@ -57,6 +59,9 @@ class ControlLoop:
         want = getattr(decoder, "input_shape", None)
         if decoder is not None and emg is None:
             raise ValueError("a decoder needs an EMG stream (emg=StreamClient(...))")
+        if emg is not None and config.emg_channels and not all(0 <= c < emg.channels for c in config.emg_channels):
+            raise ValueError(f"emg_channels {config.emg_channels} name channels the EMG stream does not have (it "
+                             f"sends {emg.channels} per frame): use indices 0..{emg.channels - 1}")
         if want is not None and features is None and tuple(want) != (config.window, n_in):
             raise ValueError(f"the decoder expects windows of shape {tuple(want)} but the loop gives "
                              f"({config.window}, {n_in}): set LoopConfig.window and emg_channels to match")
@@ -78,8 +83,10 @@ class ControlLoop:
         self._late = False
         self.ticks = 0
 
-    def _read_sensors(self, now: float) -> None:
+    def _read_sensors(self, now: float) -> dict:
+        """Take in every frame waiting; returns the raw samples (for the log)."""
         self._emg_power = (0, 0.0)
+        raw = {"encoders": [], "emg": np.zeros((0, 0)), "aux": np.zeros((0, 0))}
         for f in self.encoders.receive():
             try:
                 kind, (counts, micros) = boards.parse(f.payload)
@@ -88,6 +95,7 @@ class ControlLoop:
             if kind != "encoders":
                 continue
             q = boards.counts_to_deg(counts)
+            raw["encoders"].append([*q, micros >> 16, micros & 0xFFFF])  # exact in float32
             t = micros * 1e-6
             if self._enc_hist:  # unwrap the board's 32-bit µs clock
                 t = self._enc_hist[-1][1] + ((micros - self._enc_last_micros) % 2**32) * 1e-6
@@ -100,7 +108,7 @@ class ControlLoop:
             self._enc_buf = np.concatenate([self._enc_buf[1:], q[None]])
             self.watchdog.kick("encoders", now)
         if self.emg is not None:
-            x = self.emg.read()
+            x = raw["emg"] = self.emg.read()
             if len(x):
                 if self.cfg.emg_channels:
                     x = x[:, list(self.cfg.emg_channels)]
@@ -109,10 +117,11 @@ class ControlLoop:
                 self._emg_power = (len(x), float(np.mean(np.square(x, dtype=np.float64))))
                 self.watchdog.kick("emg", now)
         if self.aux is not None:
-            x = self.aux.read()
+            x = raw["aux"] = self.aux.read()
             if len(x):
                 self._aux_buf = _push(self._aux_buf, x)
                 self.watchdog.kick("aux", now)
+        return raw
 
     def _decode(self) -> None:
         if self.decoder is None or self._emg_new < self.cfg.hop:
@@ -127,7 +136,7 @@ class ControlLoop:
 
     def step(self) -> dict:
         now = time.monotonic()
-        self._read_sensors(now)
+        raw = self._read_sensors(now)
         self._decode()
         err = np.deg2rad(self.q_ref - self.q)
         cmd = self.cfg.kp * err - self.cfg.kd * np.deg2rad(self.qd) + self.gravity_fn(self.q)
@@ -145,6 +154,7 @@ class ControlLoop:
             record["emg_n"], record["emg_ms"] = self._emg_power
         if hasattr(self.decoder, "version"):  # a decoder whose parameters are swapped while the loop runs
             record["decoder"] = self.decoder.version
+        self.log.samples(self.ticks, raw)
         self.log.write(record)
         self.log.commit()
         self.actuator.send(boards.pressure_payload(cmd))

@@ -67,7 +67,7 @@ class OnlineJob:
     adapt_steps: int = 2  # the adaptation beside the loop: the study's inner loop (2 SGD steps at 3e-4) ...
     adapt_optimizer: str = "sgd"
     adapt_lr: float = 3e-4  # ... or any other (e.g. 10 Adam steps at 1e-3)
-    rate_hz: float = 250.0
+    rate_hz: float = 100.0
     assist: float = 0.5  # share of the PD + gravity law the exoskeleton gives (the offline generator's)
     load_kg: float = 2.0
     band_cm: float = 2.0
@@ -420,11 +420,15 @@ def _evaluate(job, robot, model, rec, t0, reps, ticks, plan, adapt_info, adapt_a
         rows.append(row)
     swapped = adapt_info.get("swapped_at")
     dt = np.diff(t_tick)
+    during = (t_tick[1:] >= adapt_at) & (t_tick[1:] <= (swapped if swapped is not None else adapt_at))
+    late = np.array([r["safety"] == "decoder late" for r in ticks[1:]])
     return {
         "job": dataclasses.asdict(job), "repetitions": rows,
         "adaptation": {"support_windows": adapt_info.get("support_windows"), "seconds": adapt_info.get("seconds"),
                        "started_at_s": adapt_at, "swapped_at_s": swapped,
-                       "swapped_before_after_phase": swapped is not None and swapped < adapt_at + job.adapt_rest_s},
+                       "swapped_before_after_phase": swapped is not None and swapped < adapt_at + job.adapt_rest_s,
+                       "loop_max_tick_ms": float(1e3 * dt[during].max()) if during.any() else None,
+                       "loop_decoder_late_ticks": int(late[during].sum())},
         "ticks": len(ticks), "tick_period_ms": {"mean": float(1e3 * dt.mean()), "sd": float(1e3 * dt.std()),
                                                 "max": float(1e3 * dt.max())},
         "decoder_versions": sorted({r.get("decoder") for r in ticks} - {None}),
@@ -439,16 +443,25 @@ def _mean_sd(v) -> str:
 
 
 def format_table(summary: dict) -> str:
-    """The study's Figure 6 as a table: each metric before vs after adaptation, per task (mean ± SD)."""
+    """The study's Figure 6 as a table: each metric before vs after adaptation per task (mean ± SD over the
+    repetitions) and Welch's t-test p between them."""
+    from scipy import stats
+
     rows = summary["repetitions"]
-    cols = [(t, p) for t in ("track", "lift") for p in ("before", "after")]
-    sel = {c: [r for r in rows if (r["task"], r["phase"]) == c] for c in cols}
-    head = "| metric | " + " | ".join(f"{'task 1 (track)' if t == 'track' else 'task 2 (lift)'} {p}" for t, p in cols)
-    lines = [head + " |", "|---" * (len(cols) + 1) + "|"]
+    sel = {(t, p): [r for r in rows if (r["task"], r["phase"]) == (t, p)] for t in ("track", "lift")
+           for p in ("before", "after")}
+    head = "| metric | task 1 (track) before | after | p | task 2 (lift) before | after | p |"
+    lines = [head, "|---|---|---|---|---|---|---|"]
     for key, name in METRICS:
-        lines.append(f"| {name} | " + " | ".join(_mean_sd([r[key] for r in sel[c]]) for c in cols) + " |")
-    lines.append("| failures | " + " | ".join(f"{sum(r['failed'] for r in sel[c])}/{len(sel[c])}" for c in cols) + " |")
-    a = summary["adaptation"]
+        cells = []
+        for task in ("track", "lift"):
+            b, a = ([r[key] for r in sel[(task, p)]] for p in ("before", "after"))
+            p = stats.ttest_ind(b, a, equal_var=False).pvalue if min(len(b), len(a)) > 1 else float("nan")
+            cells += [_mean_sd(b), _mean_sd(a), "–" if not np.isfinite(p) else f"{p:.2g}"]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    fails = [f"{sum(r['failed'] for r in sel[(t, p)])}/{len(sel[(t, p)])}" for t in ("track", "lift")
+             for p in ("before", "after")]
+    lines.append(f"| failures | {fails[0]} | {fails[1]} | | {fails[2]} | {fails[3]} | |")
     a, tp = summary["adaptation"], summary["tick_period_ms"]
     if summary["job"]["oracle"]:
         lines += ["", "Oracle reference (the displayed movement 52 ms ahead, no decoder): the table's upper bound."]
@@ -457,7 +470,9 @@ def format_table(summary: dict) -> str:
         lines += ["", f"Adaptation: {j['adapt_steps']} {j['adapt_optimizer']} steps at {j['adapt_lr']:g} on "
                   f"{a['support_windows']} windows of the first task-1 repetition, "
                   f"{1e3 * a['seconds']:.0f} ms beside the loop; swapped in at {a['swapped_at_s']:.2f} s without "
-                  f"stopping it."]
+                  f"stopping it ({'before' if a['swapped_before_after_phase'] else 'after'} the after-phase began; "
+                  f"meanwhile the longest tick took {a['loop_max_tick_ms']:.0f} ms and "
+                  f"{a['loop_decoder_late_ticks']} ticks had a late decoder)."]
     lines += [f"Loop {summary['ticks']} ticks, period {tp['mean']:.2f} ± {tp['sd']:.2f} ms (max {tp['max']:.1f}); "
               f"plant steps skipped {summary['plant_steps_skipped']}."]
     return "\n".join(lines)

@@ -301,7 +301,8 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         job = BP.OnlineJob(small_data=args.small_data, meta_epochs=args.meta_epochs, reps_task1=args.reps_task1,
                            reps_task2=args.reps_task2, rate_hz=args.rate or 100.0,
                            load_kg=2.0 if args.load_kg is None else args.load_kg, oracle=args.oracle,
-                           adapt_steps=args.adapt_steps, adapt_optimizer=args.adapt_optimizer, adapt_lr=args.adapt_lr,
+                           adapt_rest_s=args.adapt_rest_s, adapt_steps=args.adapt_steps,
+                           adapt_optimizer=args.adapt_optimizer, adapt_lr=args.adapt_lr,
                            seed=args.seed, out=args.out or "runs/bridge_personalize")
         bar = _Bar("meta-training", job.meta_epochs)
         s = BP.run(job, progress=lambda e, n, r: bar.update(e, r), ports=ports)
@@ -546,6 +547,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "(default: %(default)s, the study's)")
     br.add_argument("--adapt-steps", type=int, default=2, help="personalize: gradient steps of the adaptation "
                     "beside the loop (default: %(default)s, the study's inner loop)")
+    br.add_argument("--adapt-rest-s", type=float, default=3.0, help="personalize: the rest between the phases, "
+                    "while the adaptation runs (default: %(default)s)")
     br.add_argument("--adapt-optimizer", default="sgd", choices=("sgd", "adam"), help="(default: %(default)s)")
     br.add_argument("--adapt-lr", type=float, default=3e-4, help="(default: %(default)s)")
     br.add_argument("--oracle", action="store_true", help="personalize: the displayed movement itself as the "

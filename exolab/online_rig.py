@@ -85,6 +85,7 @@ class _Plant:
         self.hist = {k: [] for k in ("t", "applied", "ahead", "q", "gyro")}
         self.lock = threading.Lock()
         self.steps = self.skipped = 0
+        self.t0 = time.monotonic() + 1e9  # until `run`: plant time is far negative (no steps, zero drive)
         self.emg_synth = myo_online.EmgSynth(spec.traits, spec.myo_cfg, seed=spec.user["seed"] + 17)
         self.S, self.trigno = S, trigno
         self.actuator = boards.SimulatedBoard("actuator")

@@ -123,6 +123,21 @@ def test_features_see_every_stream_and_a_silent_imu_stream_zeroes_the_command(ri
     loop.run(0.3)
     last = log.read(path)[-1]
     assert last["safety"] == "silent: aux" and last["cmd"] == [0.0, 0.0, 0.0]
+    lg.close()
+    # every raw sample is in the log beside the records: all the frames the clients took in, per tick
+    raw = log.read_samples(path)
+    records = log.read(path)
+    assert raw["emg"][1].shape == (emg.frames, 16) and np.all(raw["emg"][1] == 0.5)
+    assert raw["aux"][1].shape == (aux.frames, 9) and np.all(raw["aux"][1] == 3.0)
+    assert sum(r["emg_n"] for r in records) == emg.frames
+    enc_ticks, enc_rows = raw["encoders"]
+    assert len(enc_rows) == e.decoder.stats.frames and enc_rows.shape[1] == 5
+    micros = enc_rows[:, 3].astype(np.int64) * 65536 + enc_rows[:, 4].astype(np.int64)
+    assert np.all(np.diff(micros) > 0) and np.all(np.diff(enc_ticks) >= 0)
+    size = log.samples_path(path).stat().st_size
+    with open(log.samples_path(path), "r+b") as f:  # a crash mid-write: the cut block is skipped
+        f.truncate(size - 7)
+    assert 0 < len(log.read_samples(path)["emg"][1]) <= emg.frames
     for c in (emg, aux, emg_base, aux_base):
         c.close()
 
@@ -140,6 +155,8 @@ def test_decoder_window_mismatch_is_refused(rig):
 
     with pytest.raises(ValueError, match=r"expects windows of shape \(25, 10\)"):
         ControlLoop(a, e, lg, LoopConfig(window=481), emg=emg, decoder=Dec())
+    with pytest.raises(ValueError, match=r"the EMG stream does not have \(it sends 16 per frame\)"):
+        ControlLoop(a, e, lg, LoopConfig(window=25, emg_channels=(0, 16)), emg=emg, decoder=Dec())
     emg.close()
     base.close()
 
