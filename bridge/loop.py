@@ -174,14 +174,18 @@ class ControlLoop:
                 time.sleep(max(0.0, next_t - time.monotonic()))
             return "done"
         except (boards.LinkLost, StreamLost) as e:
-            reason = f"stopped: {e}"
-            try:
-                self.actuator.send(boards.pressure_payload(np.zeros(3)))
-            except boards.LinkLost:
-                reason += " (actuator unreachable: its board's own timeout must vent)"
-            self.log.write({"t": time.monotonic(), "tick": self.ticks, "event": reason})
-            self.log.commit()
-            return reason
+            return self.safe_stop(e)
+
+    def safe_stop(self, error: Exception) -> str:
+        """After a lost link: zero pressure if the actuator still answers, the reason logged and returned."""
+        reason = f"stopped: {error}"
+        try:
+            self.actuator.send(boards.pressure_payload(np.zeros(3)))
+        except boards.LinkLost:
+            reason += " (actuator unreachable: its board's own timeout must vent)"
+        self.log.write({"t": time.monotonic(), "tick": self.ticks, "event": reason})
+        self.log.commit()
+        return reason
 
 
 def _push(buf: np.ndarray, x: np.ndarray) -> np.ndarray:

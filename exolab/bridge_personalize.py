@@ -222,13 +222,15 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | No
     """The whole experiment; writes summary.json, summary.md, repetitions.csv, loop.jsonl and plots to job.out.
 
     mm: the meta-model (`meta_model`'s dict; default: trained or restored here). ports: the devices'
-    {"actuator", "encoders": serial ports, "emg": (host, port), "aux": (host, port)} of a real rig; default:
-    a simulated rig is spawned. t0: the session's start (monotonic) when the devices keep their own clock.
+    {"actuator", "encoders": serial ports, "emg": (host, port), "aux": (host, port), "aux_width": channels per
+    AUX frame, "aux_gyro": the 9 gyroscope channels among them} of a real rig; default: a simulated rig is
+    spawned (9 AUX channels, all gyroscopes). t0: the session's start (monotonic) when the devices keep their own clock.
     """
+    if ports is not None:
+        ports = {"aux_width": 9, "aux_gyro": tuple(range(9)), **ports}
+        _preflight(ports)  # a missing device fails now, not after minutes of meta-training
     out = pathlib.Path(job.out)
     out.mkdir(parents=True, exist_ok=True)
-    if ports is not None:
-        _preflight(ports)  # a missing device fails now, not after minutes of meta-training
     if mm is None:
         t_start = time.perf_counter()
         mm = meta_model(job, out, progress)
@@ -245,16 +247,16 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | No
 
     links = []
     try:
-        ctrl_model, gravity_fn, decoder, adapt, features = _host_side(job, robot, mm)
+        ctrl_model, gravity_fn, decoder, adapt, window_features = _host_side(job, robot, mm)
         if rig is not None:
             p = rig.ports
             ports = {"actuator": p["actuator"], "encoders": p["encoders"], "emg": ("127.0.0.1", p["emg"]),
-                     "aux": ("127.0.0.1", p["aux"])}
+                     "aux": ("127.0.0.1", p["aux"]), "aux_width": 9, "aux_gyro": tuple(range(9))}
         act, enc = boards.BoardLink(ports["actuator"]), boards.BoardLink(ports["encoders"])
         links += [act, enc]
         emg = trigno.StreamClient(*ports["emg"], trigno.EMG_CHANNELS)
         links.append(emg)
-        aux = trigno.StreamClient(*ports["aux"], 9)
+        aux = trigno.StreamClient(*ports["aux"], ports["aux_width"])
         links.append(aux)
         if (out / "loop.jsonl").exists():  # one generation of the previous session's log is kept
             (out / "loop.jsonl").replace(out / "loop.prev.jsonl")
@@ -264,6 +266,11 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | No
                          emg_channels=tuple(range(len(myo.MUSCLES))), window=mm["window"],
                          emg_buffer=int(S.EMG_HZ), velocity_window_s=0.004,
                          limits=safety.Limits(max_velocity_dps=360.0))
+        gyro = list(ports["aux_gyro"])
+        if len(gyro) != 9 or not all(0 <= c < ports["aux_width"] for c in gyro):
+            raise ValueError(f"aux_gyro must name the 9 gyroscope channels among the {ports['aux_width']} AUX "
+                             f"channels, got {ports['aux_gyro']}")
+        features = lambda e, a, q: window_features(e, a[:, gyro], q)  # noqa: E731
         loop = ControlLoop(act, enc, lg, cfg, emg=emg, decoder=None if job.oracle else decoder,
                            gravity_fn=gravity_fn, reference_deg=np.asarray(robot.config.init_qpos_deg, float),
                            aux=aux, features=features)
@@ -314,7 +321,7 @@ def _preflight(ports: dict) -> None:
     """Open and close every device link once (raises LinkLost / StreamLost with what to check)."""
     for port in (ports["actuator"], ports["encoders"]):
         boards.BoardLink(port).close()
-    for key, channels in (("emg", trigno.EMG_CHANNELS), ("aux", 9)):
+    for key, channels in (("emg", trigno.EMG_CHANNELS), ("aux", ports["aux_width"])):
         trigno.StreamClient(*ports[key], channels).close()
 
 
@@ -354,14 +361,8 @@ def _session(job, loop, decoder, adapt, plan, reps, adapt_at, end, t0, mm, cues=
             next_t += period
             time.sleep(max(0.0, next_t - time.monotonic()))
         stopped = "done"
-    except (boards.LinkLost, trigno.StreamLost) as e:  # as ControlLoop.run: zero pressure, log, report
-        stopped = f"stopped: {e}"
-        try:
-            loop.actuator.send(boards.pressure_payload(np.zeros(3)))
-        except boards.LinkLost:
-            stopped += " (actuator unreachable: its board's own timeout must vent)"
-        loop.log.write({"t": time.monotonic(), "tick": loop.ticks, "event": stopped})
-        loop.log.commit()
+    except (boards.LinkLost, trigno.StreamLost) as e:
+        stopped = loop.safe_stop(e)
     if thread is not None:
         thread.join()
     return ticks, info, stopped

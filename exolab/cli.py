@@ -291,13 +291,19 @@ def cmd_bridge(args: argparse.Namespace) -> int:
             if real:
                 raise ValueError("--experiment tracking compares the bridge with pure simulation: --sim only")
             return _bridge_tracking(args)
+        from bridge import trigno
         from exolab import bridge_personalize as BP
 
         ports = None
         if real:
             emg = _host_port(args.emg)
             aux = _host_port(args.aux) if args.aux else (emg[0], 50044)
-            ports = {"actuator": args.port, "encoders": args.encoders, "emg": emg, "aux": aux}
+            try:
+                gyro = [int(c) for c in args.aux_gyro.split(",") if c.strip()]
+            except ValueError:
+                raise ValueError(f"--aux-gyro {args.aux_gyro!r}: give 9 comma-separated channel numbers") from None
+            ports = {"actuator": args.port, "encoders": args.encoders, "emg": emg, "aux": aux,
+                     "aux_width": trigno.AUX_CHANNELS, "aux_gyro": tuple(gyro)}
         job = BP.OnlineJob(small_data=args.small_data, meta_epochs=args.meta_epochs, reps_task1=args.reps_task1,
                            reps_task2=args.reps_task2, rate_hz=args.rate or 100.0,
                            load_kg=2.0 if args.load_kg is None else args.load_kg, oracle=args.oracle,
@@ -537,6 +543,9 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--emg", help="real rig: the Trigno EMG stream as HOST:PORT (its SDK's 50043)")
     br.add_argument("--aux", help="real rig: the IMU stream as HOST:PORT, 9 gyroscope channels (default: "
                     "the EMG host, port 50044)")
+    br.add_argument("--aux-gyro", default="3,4,5,12,13,14,21,22,23", help="real rig: the 9 gyroscope channels "
+                    "among the AUX port's 144 (default: sensors 1–3 with the per-sensor order acc, gyro, mag xyz; "
+                    "check your SDK's layout)")
     br.add_argument("--experiment", default="personalize", choices=("personalize", "tracking"),
                     help="(default: %(default)s)")
     br.add_argument("--meta-epochs", type=int, default=100, help="personalize: meta-training epochs "
