@@ -541,8 +541,8 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--port", help="real rig: the actuator board's serial port, e.g. /dev/ttyACM0")
     br.add_argument("--encoders", help="real rig: the encoder board's serial port, e.g. /dev/ttyACM1")
     br.add_argument("--emg", help="real rig: the Trigno EMG stream as HOST:PORT (its SDK's 50043)")
-    br.add_argument("--aux", help="real rig: the IMU stream as HOST:PORT, 9 gyroscope channels (default: "
-                    "the EMG host, port 50044)")
+    br.add_argument("--aux", help="real rig: the Trigno AUX (IMU) stream as HOST:PORT, 144 channels per frame "
+                    "(default: the EMG host, port 50044)")
     br.add_argument("--aux-gyro", default="3,4,5,12,13,14,21,22,23", help="real rig: the 9 gyroscope channels "
                     "among the AUX port's 144 (default: sensors 1–3 with the per-sensor order acc, gyro, mag xyz; "
                     "check your SDK's layout)")
