@@ -2,7 +2,7 @@
 fsync'ed by `commit()`.
 
 The loop appends each tick's record (angles, reference, command, safety) with `write(record)` and the raw
-samples that arrived in the tick with `samples(tick, {"encoders": (n, 4), "emg": (n, 16), ...})` — float32
+samples that arrived in the tick with `samples(tick, {"encoders": (n, 5), "emg": (n, 16), ...})` — float32
 blocks in `<log>.samples` (tick u32, block count u8; per block: name length u8, name, rows u32, columns u16,
 rows × columns little-endian float32). It calls `commit()` before it acknowledges anything (sends the command
 the records describe), so a killed process loses nothing it already acted on; at worst the last,

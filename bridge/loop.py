@@ -105,8 +105,9 @@ class ControlLoop:
             if t > t0:
                 self.qd = (q - q0) / (t - t0)
             self.q = q
-            self._enc_buf = np.concatenate([self._enc_buf[1:], q[None]])
             self.watchdog.kick("encoders", now)
+        if raw["encoders"]:
+            self._enc_buf = _push(self._enc_buf, np.array(raw["encoders"])[:, :3])
         if self.emg is not None:
             x = raw["emg"] = self.emg.read()
             if len(x):

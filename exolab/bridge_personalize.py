@@ -124,11 +124,14 @@ class Plan:
     rest_s: float
     hold_s: float
 
+    def __post_init__(self):  # the arrays every call needs (the rig calls it twice per plant chunk)
+        object.__setattr__(self, "_t0", np.array([r.t0 for r in self.reps]))
+        object.__setattr__(self, "_start", np.deg2rad(np.asarray(self.start_deg, float)))
+        object.__setattr__(self, "_goals", np.deg2rad(np.array([TASK_GOALS_DEG[r.task] for r in self.reps])))
+
     def __call__(self, t):
         t = np.asarray(t, float)
-        t0 = np.array([r.t0 for r in self.reps])
-        start = np.deg2rad(np.asarray(self.start_deg, float))
-        goals = np.deg2rad(np.array([TASK_GOALS_DEG[r.task] for r in self.reps]))
+        t0, start, goals = self._t0, self._start, self._goals
         i = np.clip(np.searchsorted(t0, t, side="right") - 1, 0, len(self.reps) - 1)
         u = t - t0[i] - self.rest_s
         a = np.clip(u / self.move_s, 0, 1)
@@ -228,6 +231,9 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | No
     """
     if ports is not None:
         ports = {"aux_width": 9, "aux_gyro": tuple(range(9)), **ports}
+        if len(ports["aux_gyro"]) != 9 or not all(0 <= c < ports["aux_width"] for c in ports["aux_gyro"]):
+            raise ValueError(f"aux_gyro must name the 9 gyroscope channels among the {ports['aux_width']} AUX "
+                             f"channels, got {ports['aux_gyro']}")
         _preflight(ports)  # a missing device fails now, not after minutes of meta-training
     out = pathlib.Path(job.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -247,7 +253,7 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | No
 
     links = []
     try:
-        ctrl_model, gravity_fn, decoder, adapt, window_features = _host_side(job, robot, mm)
+        ctrl_model, gravity_fn, decoder, adapt = _host_side(job, robot, mm)
         if rig is not None:
             p = rig.ports
             ports = {"actuator": p["actuator"], "encoders": p["encoders"], "emg": ("127.0.0.1", p["emg"]),
@@ -267,10 +273,7 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | No
                          emg_buffer=int(S.EMG_HZ), velocity_window_s=0.004,
                          limits=safety.Limits(max_velocity_dps=360.0))
         gyro = list(ports["aux_gyro"])
-        if len(gyro) != 9 or not all(0 <= c < ports["aux_width"] for c in gyro):
-            raise ValueError(f"aux_gyro must name the 9 gyroscope channels among the {ports['aux_width']} AUX "
-                             f"channels, got {ports['aux_gyro']}")
-        features = lambda e, a, q: window_features(e, a[:, gyro], q)  # noqa: E731
+        features = lambda e, a, q: myo_online.window_features(e, a[:, gyro], q, mm["window"])  # noqa: E731
         loop = ControlLoop(act, enc, lg, cfg, emg=emg, decoder=None if job.oracle else decoder,
                            gravity_fn=gravity_fn, reference_deg=np.asarray(robot.config.init_qpos_deg, float),
                            aux=aux, features=features)
@@ -298,7 +301,7 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | No
 def _host_side(job: OnlineJob, robot, mm: dict):
     """What the host computes, compiled before the clock starts: the controller's model of the (unloaded)
     arm, its gravity compensation at the assistance level (psi), the swappable decoder, the adaptation
-    (params, x, y) -> params, and the window features."""
+    (params, x, y) -> params."""
     ctrl_model = myo_online.user_model(robot, mm["user"], mm["traits"], 0.0)
     data0 = robot.make_data(ctrl_model)
     k = jnp.asarray(robot.config.torque_per_psi)
@@ -313,8 +316,7 @@ def _host_side(job: OnlineJob, robot, mm: dict):
     T = mm["horizon"] // mm["target_stride"]
     jax.block_until_ready(adapt(mm["params"], np.zeros((job.support_windows, mm["window"], 21), np.float32),
                                 np.zeros((job.support_windows, T, 3), np.float32)))
-    features = lambda e, a, q: myo_online.window_features(e, a, q, mm["window"])  # noqa: E731
-    return ctrl_model, gravity_fn, decoder, adapt, features
+    return ctrl_model, gravity_fn, decoder, adapt
 
 
 def _preflight(ports: dict) -> None:
