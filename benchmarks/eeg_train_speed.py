@@ -3,7 +3,8 @@
 Within-subject protocol on the synthetic generator (one fold per subject, ~210 training trials each,
 minibatch 64, 6 s windows), `learners.eeg_train.fit` without checkpoints: a 1-epoch run to compile, then
 (time of a (1 + E)-epoch run − time of a 1-epoch run) / E with compilation cached.
-Tells which `fold_mode` to use on a device.
+Also times one jitted minibatch step alone (the folds of the mode, block_until_ready, median of 20), so the
+epoch's compute is told apart from its host-side overhead. Tells which `fold_mode` to use on a device.
 
     python benchmarks/eeg_train_speed.py --subjects 9 --epochs 4          # e.g. on a GPU via the device tool
 """
@@ -14,6 +15,8 @@ import argparse
 import time
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 from exolab import bci
 from learners import eeg_train as ET
@@ -32,8 +35,9 @@ def main() -> None:
     t = bci.load_trials(bci.BCIJob(subjects=args.subjects, protocols=("within",)), progress=False)
     x = PP.filter_trials(t.x)
     st = SP.stack(bci.folds_for("within", t, 0), 64)
-    print("| decoder | fold_mode | first epoch (s, incl. compile) | later epochs (s/epoch) |")
-    print("|---|---|---|---|")
+    print("| decoder | fold_mode | first epoch (s, incl. compile) | later epochs (s/epoch) | steps/epoch × folds "
+          "| one step (ms) |")
+    print("|---|---|---|---|---|---|")
     for name in args.decoders.split(","):
         for mode in args.modes.split(","):
             times = []
@@ -43,7 +47,30 @@ def main() -> None:
                 ET.fit(name, x, t.y, st, cfg, jax.random.PRNGKey(0), fold_mode=mode, progress=False)
                 times.append(time.perf_counter() - t0)
             per = (times[2] - times[1]) / args.epochs
-            print(f"| {name} | {mode} | {times[0]:.1f} | {per:.3f} |", flush=True)
+            k = st["train"].shape[0] if mode == "vmap" else 1
+            steps, step_ms = _step_ms(name, x, t.y, st, k)
+            calls = steps * (1 if mode == "vmap" else st["train"].shape[0])
+            print(f"| {name} | {mode} | {times[0]:.1f} | {per:.3f} | {calls} | {step_ms:.2f} |", flush=True)
+
+
+def _step_ms(name, x, y, st, k):
+    """(minibatch steps per fold-epoch, median ms of one jitted train step over the first k folds)."""
+    cfg = ET.TrainConfig(epochs=1, batch=64)
+    steps = st["train"].shape[1] // cfg.batch
+    init, train_step, _ = ET._make_fns(name, cfg, 4, steps)
+    x, y = jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.int32)
+    mean, std = (jnp.asarray(a[:k]) for a in ET.fold_statistics(np.asarray(x), st))
+    state = jax.vmap(init, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(0), k), x[0])
+    bi = jnp.asarray(st["train"][:k, :cfg.batch])
+    bm = jnp.asarray(st["train_mask"][:k, :cfg.batch], jnp.float32)
+    keys = jax.random.split(jax.random.PRNGKey(1), k)
+    times = []
+    for _ in range(23):
+        t0 = time.perf_counter()
+        state, loss, _ = train_step(state, x, y, bi, bm, mean, std, keys)
+        jax.block_until_ready(loss)
+        times.append(time.perf_counter() - t0)
+    return steps, 1e3 * float(np.median(times[3:]))
 
 
 if __name__ == "__main__":

@@ -45,11 +45,11 @@ def _robot_node(port: int, n_messages: int, robot: DiffDrive, poses: list, error
     try:
         sub = Subscriber(port)
         step = BD.step_fn(robot)
-        state, integral = BD.start(robot)
+        state, ctrl = BD.start(robot)
         poses.append(np.asarray(BD.pose(state)))
         for _ in range(n_messages):
             msg = sub.receive()
-            state, integral = step(state, integral, jnp.array([msg.linear_x, msg.angular_z], jnp.float32))
+            state, ctrl = step(state, ctrl, jnp.array([msg.linear_x, msg.angular_z], jnp.float32))
             poses.append(np.asarray(BD.pose(state)))
         sub.close()
     except Exception as e:  # surfaced by run()
@@ -88,11 +88,11 @@ def run(fitted: ET.Fitted, fold: int, trials: Trials, out) -> dict:
               "turn_rad": float(np.angle(np.exp(1j * (path[b1, 2] - path[b0, 2]))))}
              for c, b0, b1 in zip(decoded, bounds[:-1], bounds[1:], strict=True)]
     step = BD.step_fn(robot)  # the robot node's compiled step, reused for the true commands' path
-    state, integral = BD.start(robot)
+    state, ctrl = BD.start(robot)
     ideal = [np.asarray(BD.pose(state))]
     for c in trials.y:
         for tw in BD.twists(int(c), dt):
-            state, integral = step(state, integral, jnp.asarray(tw))
+            state, ctrl = step(state, ctrl, jnp.asarray(tw))
             ideal.append(np.asarray(BD.pose(state)))
     ideal = np.array(ideal)
     bci_plots.demo_path(out / "demo_path.png", path, bounds, decoded, ideal, trials.y)

@@ -4,8 +4,9 @@ Commands: left hand → turn left 90°, right hand → turn right 90°, feet →
 `twists(command)` (n, 2) is the stream of (linear x m/s, angular z rad/s) set-points at the robot's control
 rate that carries out one command: forward at 0.2 m/s for 2.5 s, turn at π/4 rad/s for 2 s, stop = zero for
 1 s, each followed by 0.5 s of zero so the robot comes to rest. `VelocityController` turns a twist into wheel
-speeds: inverse kinematics plus a PI correction on the measured forward speed and yaw rate; a zero twist
-brakes (wheel speeds 0, integral reset).
+speeds: inverse kinematics, a P correction on the measured forward speed and yaw rate, and an I term on the
+residual distance and heading (the integrated set-points against odometry and the measured heading), so
+distance and heading loops are closed; a zero twist finishes the residual, then brakes.
 `drive(robot, state, twists)` runs the jitted closed loop over a twist stream (`lax.scan`) and returns the
 path (n, 3) of (x, y, yaw).
 """
@@ -41,20 +42,32 @@ def twists(command: int, dt: float) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class VelocityController:
-    kp: float = 6.0  # extra (m/s or rad/s) of command per unit of rate error, on top of the feed-forward
-    ki: float = 40.0
+    # gains against MJX diffdrive's wheel servos at 20 Hz (a sweep of kp 0–6, ki 2–40 on a command sequence:
+    # the former kp 6 / ki 40 on rates chattered between the wheel-speed limits and turned 76–92°)
+    kp: float = 0.5  # extra (m/s or rad/s) of command per unit of rate error, on top of the feed-forward
+    ki: float = 4.0  # extra command per unit of residual distance (m) or heading (rad)
+    settled_m: float = 0.003  # a zero twist brakes once both residuals are within these
+    settled_rad: float = float(np.radians(0.5))
 
-    def __call__(self, robot: DiffDrive, obs, twist, integral):
-        """obs: the robot's observation; twist (2,); integral (2,) → wheel speeds (2,), new integral."""
+    def __call__(self, robot: DiffDrive, obs, twist, ctrl):
+        """obs: the robot's observation; twist (2,); ctrl (2,) → wheel speeds (2,), new ctrl.
+
+        ctrl = (forward residual m, heading reference rad): the residual is ∫ (set-point − measured forward
+        speed) dt; the heading reference integrates the yaw-rate set-points and is compared with the measured
+        heading. The PI law drives both residuals to zero while a twist plays and keeps doing so under a zero
+        twist, so a command's distance and angle are completed even if the robot lagged or coasted; once both
+        are within (settled_m, settled_rad) a zero twist brakes (wheels 0, reference = current heading)."""
         c = robot.config
         measured = obs[4:6]  # forward speed, yaw rate
-        err = twist - measured
-        integral = integral + err * c.ctrl_dt
-        v, w = twist + self.kp * err + self.ki * integral
+        yaw = jnp.arctan2(obs[3], obs[2])
+        fwd = ctrl[0] + (twist[0] - measured[0]) * c.ctrl_dt
+        ref = ctrl[1] + twist[1] * c.ctrl_dt
+        heading = jnp.angle(jnp.exp(1j * (ref - yaw)))  # wrapped to (−π, π]
+        v, w = twist + self.kp * (twist - measured) + self.ki * jnp.stack([fwd, heading])
         r, half = c.wheel_radius_m, c.track_m / 2
         wheels = jnp.stack([(v - w * half) / r, (v + w * half) / r])
-        still = jnp.all(twist == 0)  # a zero twist brakes: wheels to zero, integral reset (no wind-up drift)
-        return jnp.where(still, 0.0, wheels), jnp.where(still, 0.0, integral)
+        brake = jnp.all(twist == 0) & (jnp.abs(fwd) < self.settled_m) & (jnp.abs(heading) < self.settled_rad)
+        return jnp.where(brake, 0.0, wheels), jnp.where(brake, jnp.stack([0.0, yaw]), jnp.stack([fwd, ref]))
 
 
 def pose(state) -> jax.Array:
@@ -63,37 +76,38 @@ def pose(state) -> jax.Array:
 
 
 def make_drive(robot: DiffDrive, controller: VelocityController = VelocityController()):
-    """Jitted `drive(state, integral, twists (n, 2)) -> (state, integral, path (n, 3))`."""
+    """Jitted `drive(state, ctrl, twists (n, 2)) -> (state, ctrl, path (n, 3))`."""
     model = robot.mjx_model
 
     def step(carry, twist):
-        state, integral = carry
-        wheels, integral = controller(robot, state.obs, twist, integral)
+        state, ctrl = carry
+        wheels, ctrl = controller(robot, state.obs, twist, ctrl)
         state = robot.step_with(model, state, wheels)
-        return (state, integral), pose(state)
+        return (state, ctrl), pose(state)
 
     @jax.jit
-    def drive(state, integral, tw):
-        (state, integral), path = jax.lax.scan(step, (state, integral), tw)
-        return state, integral, path
+    def drive(state, ctrl, tw):
+        (state, ctrl), path = jax.lax.scan(step, (state, ctrl), tw)
+        return state, ctrl, path
 
     return drive
 
 
 def step_fn(robot: DiffDrive, controller: VelocityController = VelocityController()):
-    """Jitted single control period `(state, integral, twist (2,)) -> (state, integral)` for a live stream."""
+    """Jitted single control period `(state, ctrl, twist (2,)) -> (state, ctrl)` for a live stream."""
     model = robot.mjx_model
 
     @jax.jit
-    def step(state, integral, twist):
-        wheels, integral = controller(robot, state.obs, twist, integral)
-        return robot.step_with(model, state, wheels), integral
+    def step(state, ctrl, twist):
+        wheels, ctrl = controller(robot, state.obs, twist, ctrl)
+        return robot.step_with(model, state, wheels), ctrl
 
     return step
 
 
 def start(robot: DiffDrive, key=None):
-    """A robot at the origin facing +x (reset's random heading and target replaced), zero PI integral."""
+    """A robot at the origin facing +x (reset's random heading and target replaced) and the controller state
+    at rest there (zero residual, heading reference 0)."""
     state = robot.reset(jax.random.PRNGKey(0) if key is None else key)
     data = state.data.replace(qpos=state.data.qpos.at[3:7].set(jnp.array([1.0, 0.0, 0.0, 0.0])))
     state = robot.step(state.replace(data=data), jnp.zeros(2, jnp.float32))  # one still period: fresh obs

@@ -80,8 +80,9 @@ def _stream(step, state, integral, plan):
 
 
 def test_commands_move_the_robot_over_the_twist_stream():
-    """forward ≈ 0.5 m straight ahead; left/right turns rotate the right way by 60–110° in place; stop stays
-    put. The robot node receives every command as twists over the loopback bridge."""
+    """forward 0.5 m ± 2 cm straight ahead; left/right turns rotate the right way by 90° ± 3° in place (the
+    controller closes the heading loop); stop stays put. The robot node receives every command as twists over
+    the loopback bridge."""
     robot = DiffDrive()
     step = BD.step_fn(robot)  # one compile for the whole test
     state, integral = BD.start(robot)
@@ -95,9 +96,9 @@ def test_commands_move_the_robot_over_the_twist_stream():
         moves[BD.COMMANDS[c]] = end - start
         start = end
     fwd = moves["forward"]
-    assert abs(fwd[0] - BD.FORWARD_M) < 0.05 and abs(fwd[1]) < 0.02 and abs(fwd[2]) < 0.05
-    assert np.radians(60) < moves["turn_left"][2] < np.radians(110)
-    assert -np.radians(110) < moves["turn_right"][2] < -np.radians(60)
+    assert abs(fwd[0] - BD.FORWARD_M) < 0.02 and abs(fwd[1]) < 0.02 and abs(fwd[2]) < np.radians(3)
+    assert abs(moves["turn_left"][2] - np.radians(90)) < np.radians(3)
+    assert abs(moves["turn_right"][2] + np.radians(90)) < np.radians(3)
     for mv in ("turn_left", "turn_right"):
         assert np.linalg.norm(moves[mv][:2]) < 0.03  # turning in place
     assert np.abs(moves["stop"]).max() < 0.01
