@@ -39,9 +39,13 @@ def _time(f, *args, repeats: int):
     return compile_s, (time.perf_counter() - t) / repeats
 
 
-def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int):
-    """(jitted epoch over `seeds` restarts, its arguments)."""
-    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
+RECURRENT = ("bilstm", "cnn_bilstm", "parallel_cnn_lstm")  # decoders with an `unroll` hyper-parameter
+
+
+def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, unroll: int | None = None):
+    """(jitted epoch over `seeds` restarts, its arguments); `unroll` for the recurrent decoders' scans."""
+    hp = {"unroll": unroll} if unroll is not None and decoder in RECURRENT else {}
+    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1], **hp)
     maml = make_maml(cfg, decoder_predict(dec))
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     p0 = jax.vmap(lambda k: dec.init(k, ts.signals[0, 0, : ts.window]))(keys)
@@ -56,32 +60,35 @@ def vmapped_epoch_s(ts, decoder, cfg: MAMLConfig, seeds: int, repeats: int):
     return _time(lambda *a: step(*a)[0], *args, repeats=repeats)
 
 
-def _compile(ts, decoder, cfg: MAMLConfig, seeds: int):
+def _compile(ts, decoder, cfg: MAMLConfig, seeds: int, unroll: int | None):
     """(ahead-of-time compiled epoch, its arguments, compile seconds); runs in a worker thread."""
-    step, args = _vmapped_epoch(ts, decoder, cfg, seeds)
+    step, args = _vmapped_epoch(ts, decoder, cfg, seeds, unroll)
     t = time.perf_counter()
     compiled = step.lower(*args).compile()
     return compiled, args, time.perf_counter() - t
 
 
-def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, workers: int) -> None:
+def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, workers: int,
+           unrolls: tuple[int, ...] = (1,), shots: tuple[int, ...] = (1, 2, 3, 4)) -> None:
     """Print each Table I configuration's compile and epoch time and the sweep's projected wall time.
 
     Configurations compile concurrently in `workers` threads (XLA compiles outside the GIL), then each
-    compiled epoch is timed alone on the device. Projection = compile wall time + Σ 4000 × epoch time.
+    compiled epoch is timed alone on the device. Projection = compile wall time + Σ 4000 × epoch time, per
+    recurrent `unroll` (the same functions; the attention decoder has no recurrent scan and runs once).
     """
-    grid = [(d, n, k) for d in decoders for n in (5, 8, 10) for k in (1, 2, 3, 4)]
+    grid = [(d, u, n, k) for d in decoders for u in (unrolls if d in RECURRENT else unrolls[:1])
+            for n in (5, 8, 10) for k in shots]
     t = time.perf_counter()
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(_compile, ts, d, MAMLConfig(n_way=n, k_shot=k, windows_per_shot=windows), seeds)
-                   for d, n, k in grid]
+        futures = [pool.submit(_compile, ts, d, MAMLConfig(n_way=n, k_shot=k, windows_per_shot=windows), seeds, u)
+                   for d, u, n, k in grid]
         wait(futures)
     compile_wall = time.perf_counter() - t
     print(f"\ncompiled {len(grid)} configurations in {compile_wall:.0f} s wall ({workers} threads)\n\n"
-          f"| decoder | N | K | compile s (concurrent) | epoch ms ({seeds} seeds) | 4000 epochs s |\n"
-          "|---|---|---|---|---|---|", flush=True)
-    run_s = 0.0
-    for (d, n, k), fut in zip(grid, futures, strict=True):
+          f"| decoder | unroll | N | K | compile s (concurrent) | epoch ms ({seeds} seeds) | 4000 epochs s |\n"
+          "|---|---|---|---|---|---|---|", flush=True)
+    run_s = {u: 0.0 for u in unrolls}
+    for (d, u, n, k), fut in zip(grid, futures, strict=True):
         try:
             compiled, args, c = fut.result()
             jax.block_until_ready(compiled(*args)[0])
@@ -91,13 +98,17 @@ def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, work
             jax.block_until_ready(out)
             e = (time.perf_counter() - t) / repeats
         except (jax.errors.JaxRuntimeError, ValueError) as err:
-            print(f"| {d} | {n} | {k} | N/A | N/A | {str(err).splitlines()[0]} |", flush=True)
+            print(f"| {d} | {u} | {n} | {k} | N/A | N/A | {str(err).splitlines()[0]} |", flush=True)
             continue
-        run_s += 4000 * e
-        print(f"| {d} | {n} | {k} | {c:.1f} | {e * 1e3:.1f} | {4000 * e:.0f} |", flush=True)
-    print(f"\nprojected sweep time of these {len(grid)} configurations × 4000 epochs × {seeds} seeds: "
-          f"{(compile_wall + run_s) / 3600:.2f} h ({compile_wall:.0f} s compiling, {run_s:.0f} s running)",
-          flush=True)
+        for v in unrolls if d not in RECURRENT else (u,):
+            run_s[v] += 4000 * e
+        print(f"| {d} | {u if d in RECURRENT else '—'} | {n} | {k} | {c:.1f} | {e * 1e3:.1f} | {4000 * e:.0f} |",
+              flush=True)
+    n_cfg = len(decoders) * 3 * len(shots)
+    for u in unrolls:
+        print(f"\nprojected sweep time of these {n_cfg} configurations × 4000 epochs × {seeds} seeds, unroll {u}: "
+              f"{run_s[u] / 3600:.2f} h running (+ {compile_wall:.0f} s compiling all {len(grid)} programs)",
+              flush=True)
 
 
 def loop_epoch_s(ts, decoder, cfg: MAMLConfig, repeats: int):
@@ -137,6 +148,8 @@ def main() -> None:
     p.add_argument("--decoders", default=",".join(DECODERS), help="decoders timed by --table1")
     p.add_argument("--compile-workers", type=int, default=8, help="threads compiling --table1 configurations")
     p.add_argument("--skip-base", action="store_true", help="only the --table1 timings")
+    p.add_argument("--unroll", default="1", help="comma-separated LSTM scan unroll factors timed by --table1")
+    p.add_argument("--shots", default="1,2,3,4", help="K values timed by --table1")
     a = p.parse_args()
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}", flush=True)
     t = time.perf_counter()
@@ -156,7 +169,8 @@ def main() -> None:
               f"{a.seeds * e_l / e_s:.1f} (per seed) |", flush=True)
     if a.table1:
         alias = {short: name for name, short in SHORT.items()}  # the sweep's names work here too
-        table1(ts, [alias.get(d, d) for d in a.decoders.split(",")], a.windows, a.seeds, a.repeats, a.compile_workers)
+        table1(ts, [alias.get(d, d) for d in a.decoders.split(",")], a.windows, a.seeds, a.repeats, a.compile_workers,
+               tuple(int(u) for u in a.unroll.split(",")), tuple(int(k) for k in a.shots.split(",")))
 
 if __name__ == "__main__":
     main()

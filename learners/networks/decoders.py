@@ -85,13 +85,15 @@ class BiLSTM(nn.Module):
     hidden: int = 64
     use_cnn: bool = False
     features: int = 32
+    unroll: int = 1  # LSTM steps per scan iteration (same function; fewer, larger steps for the compiler)
 
     @nn.compact
     def __call__(self, x, targets=None, teacher_forcing=0.0, key=None):
         del targets, teacher_forcing, key
         if self.use_cnn:
             x = CNNEncoder(self.features)(x)
-        rnn = nn.Bidirectional(nn.RNN(nn.OptimizedLSTMCell(self.hidden)), nn.RNN(nn.OptimizedLSTMCell(self.hidden)))
+        rnn = nn.Bidirectional(nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll),
+                               nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll))
         h = rnn(x[None])[0]  # (W, 2H)
         feat = jnp.concatenate([h[-1, : self.hidden], h[0, self.hidden :]])
         return nn.Dense(self.horizon * self.out_dim)(feat).reshape(self.horizon, self.out_dim)
@@ -102,12 +104,13 @@ class ParallelCNNLSTM(nn.Module):
     out_dim: int
     hidden: int = 64
     features: int = 32
+    unroll: int = 1
 
     @nn.compact
     def __call__(self, x, targets=None, teacher_forcing=0.0, key=None):
         del targets, teacher_forcing, key
         cnn = CNNEncoder(self.features)(x).mean(axis=0)
-        lstm = nn.RNN(nn.OptimizedLSTMCell(self.hidden))(x[None])[0, -1]
+        lstm = nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll)(x[None])[0, -1]
         feat = nn.relu(nn.Dense(self.hidden)(jnp.concatenate([cnn, lstm])))
         return nn.Dense(self.horizon * self.out_dim)(feat).reshape(self.horizon, self.out_dim)
 
