@@ -54,6 +54,7 @@ class BCIJob:
     exclude_rejected: bool = True
     seed: int = 0
     fold_mode: str | None = None
+    epoch_mode: str | None = None
     demo: bool = True
     demo_trials: int = 12
 
@@ -148,7 +149,8 @@ def run(job: BCIJob, out: pathlib.Path, progress: bool = True) -> dict:
             cfg = ET.TrainConfig(optimizer=opt, lr=lr, epochs=job.epochs, batch=job.batch)
             tag = f"{protocol}_{name}_{opt}_{lr:g}"
             fitted = ET.fit(name, x, t.y, st, cfg, jax.random.fold_in(key, zlib.crc32(tag.encode()) % 2**31),
-                            fold_mode=job.fold_mode, checkpoint_dir=out / "checkpoints" / tag, progress=progress)
+                            fold_mode=job.fold_mode, epoch_mode=job.epoch_mode,
+                            checkpoint_dir=out / "checkpoints" / tag, progress=progress)
             pred = ET.predict(fitted, x, st["test"], cfg)
             pooled = []
             for i, f in enumerate(folds):

@@ -240,7 +240,8 @@ def cmd_bci(args: argparse.Namespace) -> int:
             data=args.data, subjects=args.subjects, window=args.window, decoders=tuple(args.decoders),
             protocols=tuple(args.protocols), optimizers=tuple(args.optimizers), lrs=tuple(args.lrs),
             epochs=args.epochs, batch=args.batch, exclude_rejected=not args.keep_rejected, seed=args.seed,
-            demo=not args.no_demo, fold_mode=args.fold_mode)
+            demo=not args.no_demo, fold_mode=args.fold_mode,
+            epoch_mode=args.epoch_mode)
         bci.run(job, pathlib.Path(args.out))
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -485,6 +486,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--batch", type=int, default=64, help="minibatch size (default: %(default)s)")
     b.add_argument("--fold-mode", choices=("vmap", "loop"), help="train the folds as one vmapped program or one "
                    "after another (default: vmap on an accelerator, loop on CPU)")
+    b.add_argument("--epoch-mode", choices=("scan", "host"), help="an epoch's minibatches as one jitted scan or one "
+                   "call each (default: scan on an accelerator, host on CPU; same result)")
     b.add_argument("--keep-rejected", action="store_true", help="keep the trials the experts marked as artefacts")
     b.add_argument("--no-demo", action="store_true", help="skip the EEG-driven robot demo")
     b.add_argument("--seed", type=int, default=0, help="PRNG seed and synthetic-data seed (default: %(default)s)")

@@ -98,9 +98,16 @@ def _make_fns(name: str, cfg: TrainConfig, n_classes: int, steps_per_epoch: int)
     def logits(variables, x, bi, mean, std):
         return model.apply(variables, (x[bi] - mean[:, None]) / std[:, None], train=False)
 
-    folds = (0, None, None, 0, 0, 0, 0)
-    return (init, jax.jit(jax.vmap(train_step, in_axes=(*folds, 0))),
-            jax.jit(jax.vmap(logits, in_axes=(0, None, 0, 0, 0))))
+    step = jax.vmap(train_step, in_axes=(0, None, None, 0, 0, 0, 0, 0))
+
+    def epoch(s, x, y, bis, bms, mean, std, keys):
+        """All minibatches of an epoch as one `lax.scan`: bis, bms (steps, k, B), keys (steps, k, ...)."""
+        def body(s, batch):
+            s, loss, correct = step(s, x, y, *batch[:2], mean, std, batch[2])
+            return s, (loss, correct)
+        return jax.lax.scan(body, s, (bis, bms, keys))
+
+    return init, jax.jit(step), jax.jit(epoch), jax.jit(jax.vmap(logits, in_axes=(0, None, 0, 0, 0)))
 
 
 def _variables(state):
@@ -124,12 +131,12 @@ def _where_folds(mask: np.ndarray, new, old):
     return jax.tree.map(lambda a, b: jnp.where(m.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
 
 
-def _fit_stack(name, x, y, st, mean, std, config, key, n_classes, ckpt, progress, label):
+def _fit_stack(name, x, y, st, mean, std, config, key, n_classes, ckpt, progress, label, epoch_mode):
     """Train the folds of `st` (leading axis k) together; returns (best variables, curves (epochs, 4, k),
     best epochs (k,))."""
     k, n_train = st["train"].shape
     steps = n_train // config.batch
-    init, train_step, logits_fn = _make_fns(name, config, n_classes, steps)
+    init, train_step, train_epoch, logits_fn = _make_fns(name, config, n_classes, steps)
     k_init, k_train = jax.random.split(key)
     state = jax.vmap(init, in_axes=(0, None))(jax.random.split(k_init, k), x[0])
     carry = {"state": state, "best": _variables(state), "best_score": np.full(k, -np.inf),
@@ -148,14 +155,19 @@ def _fit_stack(name, x, y, st, mean, std, config, key, n_classes, ckpt, progress
         idx = np.take_along_axis(st["train"], perm, 1).reshape(k, steps, config.batch)
         w = np.take_along_axis(st["train_mask"], perm, 1).reshape(k, steps, config.batch).astype(np.float32)
         keys = jax.random.split(jax.random.fold_in(k_train, 10**6 + e), steps * k).reshape(steps, k, -1)
-        losses, corrects = [], []
         state = carry["state"]
-        for b in range(steps):
-            state, ls, c = train_step(state, x, y, jnp.asarray(idx[:, b]), jnp.asarray(w[:, b]), mean, std,
-                                      keys[b])
-            losses.append(ls)  # device arrays: one host transfer per epoch, not per minibatch
-            corrects.append(c)
-        loss_sum, correct = np.asarray(jnp.stack(losses).sum(0)), np.asarray(jnp.stack(corrects).sum(0))
+        if epoch_mode == "scan":
+            state, (losses, corrects) = train_epoch(state, x, y, jnp.asarray(idx.transpose(1, 0, 2)),
+                                                    jnp.asarray(w.transpose(1, 0, 2)), mean, std, keys)
+        else:
+            losses, corrects = [], []
+            for b in range(steps):
+                state, ls, c = train_step(state, x, y, jnp.asarray(idx[:, b]), jnp.asarray(w[:, b]), mean, std,
+                                          keys[b])
+                losses.append(ls)  # device arrays: one host transfer per epoch, not per minibatch
+                corrects.append(c)
+            losses, corrects = jnp.stack(losses), jnp.stack(corrects)
+        loss_sum, correct = np.asarray(losses.sum(0)), np.asarray(corrects.sum(0))
         n = np.maximum(st["train_mask"].sum(1), 1)
         variables = _variables(state)
         lg = _eval_logits(logits_fn, variables, x, st["val"], mean, std, config.batch)
@@ -182,12 +194,23 @@ def fold_mode_default() -> str:
     return "loop" if jax.default_backend() == "cpu" else "vmap"
 
 
+def epoch_mode_default() -> str:
+    """'host' on CPU (see the module docstring), 'scan' on accelerators, where the per-minibatch dispatch is
+    the cost (benchmarks/eeg_train_speed.py)."""
+    return "host" if jax.default_backend() == "cpu" else "scan"
+
+
 def fit(name: str, x, y, stacked: dict, config: TrainConfig, key, n_classes: int = 4, fold_mode: str | None = None,
-        checkpoint_dir=None, checkpoint_every: int = 25, progress: bool = True) -> Fitted:
-    """Train `name` on every fold of `stacked`; fold_mode 'vmap' (all folds as one program) or 'loop'."""
+        checkpoint_dir=None, checkpoint_every: int = 25, progress: bool = True,
+        epoch_mode: str | None = None) -> Fitted:
+    """Train `name` on every fold of `stacked`; fold_mode 'vmap' (all folds as one program) or 'loop';
+    epoch_mode 'host' (one jitted call per minibatch) or 'scan' (one per epoch). Both give the same result."""
     fold_mode = fold_mode or fold_mode_default()
+    epoch_mode = epoch_mode or epoch_mode_default()
     if fold_mode not in ("vmap", "loop"):
         raise ValueError(f"fold_mode must be 'vmap' or 'loop', got {fold_mode!r}")
+    if epoch_mode not in ("host", "scan"):
+        raise ValueError(f"epoch_mode must be 'host' or 'scan', got {epoch_mode!r}")
     x = jnp.asarray(x, jnp.float32)
     y = jnp.asarray(y, jnp.int32)
     mean, std = fold_statistics(np.asarray(x), stacked)
@@ -202,7 +225,8 @@ def fit(name: str, x, y, stacked: dict, config: TrainConfig, key, n_classes: int
             tag = "all" if fold_mode == "vmap" else f"fold{g[0]}"
             ckpt = Checkpointer(pathlib.Path(checkpoint_dir) / tag, every=checkpoint_every)
         parts.append(_fit_stack(name, x, y, sub, mean[g], std[g], config, jax.random.fold_in(key, int(g[0])),
-                                n_classes, ckpt, progress, label if len(groups) == 1 else f"{label} fold {g[0]}"))
+                                n_classes, ckpt, progress, label if len(groups) == 1 else f"{label} fold {g[0]}",
+                                epoch_mode))
         if ckpt is not None:
             ckpt.close()
     variables = jax.tree.map(lambda *a: np.concatenate([np.asarray(b) for b in a]), *[p[0] for p in parts])
@@ -213,7 +237,7 @@ def fit(name: str, x, y, stacked: dict, config: TrainConfig, key, n_classes: int
 
 def predict(fitted: Fitted, x, idx: np.ndarray, config: TrainConfig, n_classes: int = 4) -> np.ndarray:
     """Predicted classes (F, n) of trials idx (F, n) with each fold's best parameters."""
-    _, _, logits_fn = _make_fns(fitted.name, config, n_classes, 1)
+    logits_fn = _make_fns(fitted.name, config, n_classes, 1)[-1]
     lg = _eval_logits(logits_fn, fitted.variables, jnp.asarray(x, jnp.float32), np.asarray(idx),
                       jnp.asarray(fitted.mean), jnp.asarray(fitted.std), config.batch)
     return lg.argmax(-1)

@@ -106,6 +106,28 @@ def test_training_learns_and_keeps_best(two_subjects, tmp_path):
     np.testing.assert_allclose(jax.tree.leaves(again.variables)[0], jax.tree.leaves(fitted.variables)[0])
 
 
+def test_scanned_epoch_equals_the_host_loop(two_subjects):
+    """epoch_mode 'scan' (one jitted lax.scan per epoch, the accelerator default) trains what the
+    per-minibatch host loop trains: same curves and parameters up to float rounding (folds vmapped). (Not
+    EEGNet: its first batch-norm bias gets a gradient of pure rounding noise — the next batch norm removes any
+    shift — which Adam scales to full steps, so that one leaf differs between any two programs.)"""
+    t, x = two_subjects
+    st = SP.stack(SP.within_subject(t), 32)
+    cfg = ET.TrainConfig(epochs=2, batch=32)
+    fits = [ET.fit("cnn_lstm", x, t.y, st, cfg, jax.random.PRNGKey(1), fold_mode="vmap", epoch_mode=m,
+                   progress=False)
+            for m in ("host", "scan")]
+    for c in ("train_loss", "val_loss"):
+        np.testing.assert_allclose(fits[1].curves[c], fits[0].curves[c], rtol=1e-4)
+    for c in ("train_acc", "val_acc"):  # float rounding may flip a trial or so
+        np.testing.assert_allclose(fits[1].curves[c], fits[0].curves[c], atol=0.04)
+    diff = max(float(np.abs(a - b).max()) for a, b in
+               zip(jax.tree.leaves(fits[1].variables), jax.tree.leaves(fits[0].variables), strict=True))
+    assert diff < 1e-4, diff  # a single Adam step moves parameters by ~1e-3
+    with pytest.raises(ValueError, match="epoch_mode"):
+        ET.fit("eegnet", x, t.y, st, cfg, jax.random.PRNGKey(1), epoch_mode="jit", progress=False)
+
+
 def test_bad_config_errors():
     with pytest.raises(ValueError, match="adam"):
         ET.TrainConfig(optimizer="sgd")
