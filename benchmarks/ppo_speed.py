@@ -5,11 +5,18 @@ greedy evaluation on 128 episodes (wall time included) checks the reward thresho
 `brax.training.agents.ppo.train` (FES only: it has no discrete policies) runs on the same environment with the
 same env-steps per update, epochs, learning rate and policy size, in the same process, its own evaluations
 reporting the same greedy return. Brax 0.14.2's trainer calls `jax.device_put_replicated`, removed in jax 0.10:
-this script defines it through `jax.device_put` with a `NamedSharding` before importing Brax (DESIGN.md).
+on such a jax this script defines it through `jax.device_put` with a `NamedSharding` before importing Brax
+(DESIGN.md); in an environment with a jax that still has it (0.9.2, below) Brax runs unpatched.
 
     python benchmarks/ppo_speed.py                          # CartPole-v1 and FES (MJX arm), + Brax on FES
     python benchmarks/ppo_speed.py --tasks fes --no-brax
     python benchmarks/ppo_speed.py --throughput 4,64,1024  # env-steps/s of one PPO iteration vs num_envs
+
+Brax unpatched, in a separate environment with jax 0.9.2 (it still has device_put_replicated):
+    python -m venv /tmp/braxenv && /tmp/braxenv/bin/pip install jax==0.9.2 jaxlib==0.9.2 flax==0.12.6 optax==0.2.9 \
+        mujoco==4.0.1 mujoco-mjx==3.17.0 brax==0.14.2 orbax-checkpoint==0.12.13 gymnax==1.0.1 scipy tqdm matplotlib \
+        && /tmp/braxenv/bin/pip install --no-deps -e .
+    /tmp/braxenv/bin/python benchmarks/ppo_speed.py --tasks fes --max-steps 1000000
 """
 
 from __future__ import annotations
@@ -108,7 +115,8 @@ def brax_time_to_reward(max_steps: int, threshold: float, num_evals: int) -> dic
 def _fmt(res: dict) -> str:
     if res["solved"] is None:
         best = max(r for _, _, r in res["curve"])
-        return f"not reached (best greedy return {best:.2f} after {res['curve'][-1][0]:,} steps)"
+        steps, wall, _ = res["curve"][-1]
+        return f"not reached (best greedy return {best:.2f} after {steps:,} steps, {wall:.0f} s)"
     s, w = res["solved"]
     return f"{w:.1f} s, {s:,} env-steps"
 
