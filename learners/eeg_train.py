@@ -1,7 +1,7 @@
 """Train a motor-imagery decoder on every fold of a protocol: folds `vmap`ped on an accelerator (one
-program for all folds), one after another on CPU; one jitted call per minibatch (XLA:CPU runs convolutions
-inside a `lax.scan` ~6× slower than the same step called from the host, measured here, so the minibatch loop
-is on the host); best-on-validation parameters kept.
+program for all folds), one after another on CPU; on CPU one jitted call per minibatch (XLA:CPU runs
+convolutions inside a `lax.scan` ~6× slower than the same step called from the host, measured here), on an
+accelerator an epoch's minibatches as one `lax.scan` (`epoch_mode`); best-on-validation parameters kept.
 
 `fit(decoder_name, x, y, stacked, config, key)` — x (N, C, W) filtered trials (µV), y (N,) classes,
 `stacked` from `tasks.eeg_splits.stack` — standardises each fold with its own training trials' per-channel
@@ -195,8 +195,8 @@ def fold_mode_default() -> str:
 
 
 def epoch_mode_default() -> str:
-    """'host' on CPU (see the module docstring), 'scan' on accelerators, where the per-minibatch dispatch is
-    the cost (benchmarks/eeg_train_speed.py)."""
+    """'host' on CPU (see the module docstring), 'scan' on accelerators, where a 300-epoch run of few small
+    minibatches is expected to be bound by their dispatch (not yet timed there: benchmarks/eeg_train_speed.py)."""
     return "host" if jax.default_backend() == "cpu" else "scan"
 
 
