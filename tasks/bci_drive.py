@@ -48,6 +48,8 @@ class VelocityController:
     ki: float = 4.0  # extra command per unit of residual distance (m) or heading (rad)
     settled_m: float = 0.003  # a zero twist brakes once both residuals are within these
     settled_rad: float = float(np.radians(0.5))
+    max_residual_m: float = 0.1  # residuals are bounded, so a blocked robot does not lunge once freed
+    max_residual_rad: float = 0.5
 
     def __call__(self, robot: DiffDrive, obs, twist, ctrl):
         """obs: the robot's observation; twist (2,); ctrl (2,) → wheel speeds (2,), new ctrl.
@@ -56,13 +58,15 @@ class VelocityController:
         speed) dt; the heading reference integrates the yaw-rate set-points and is compared with the measured
         heading. The PI law drives both residuals to zero while a twist plays and keeps doing so under a zero
         twist, so a command's distance and angle are completed even if the robot lagged or coasted; once both
-        are within (settled_m, settled_rad) a zero twist brakes (wheels 0, reference = current heading)."""
+        are within (settled_m, settled_rad) a zero twist brakes (wheels 0, reference = current heading). Both
+        residuals are clipped to (max_residual_m, max_residual_rad)."""
         c = robot.config
         measured = obs[4:6]  # forward speed, yaw rate
         yaw = jnp.arctan2(obs[3], obs[2])
-        fwd = ctrl[0] + (twist[0] - measured[0]) * c.ctrl_dt
-        ref = ctrl[1] + twist[1] * c.ctrl_dt
-        heading = jnp.angle(jnp.exp(1j * (ref - yaw)))  # wrapped to (−π, π]
+        fwd = jnp.clip(ctrl[0] + (twist[0] - measured[0]) * c.ctrl_dt, -self.max_residual_m, self.max_residual_m)
+        heading = jnp.angle(jnp.exp(1j * (ctrl[1] + twist[1] * c.ctrl_dt - yaw)))  # wrapped to (−π, π]
+        heading = jnp.clip(heading, -self.max_residual_rad, self.max_residual_rad)
+        ref = yaw + heading
         v, w = twist + self.kp * (twist - measured) + self.ki * jnp.stack([fwd, heading])
         r, half = c.wheel_radius_m, c.track_m / 2
         wheels = jnp.stack([(v - w * half) / r, (v + w * half) / r])

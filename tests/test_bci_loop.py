@@ -102,3 +102,18 @@ def test_commands_move_the_robot_over_the_twist_stream():
     for mv in ("turn_left", "turn_right"):
         assert np.linalg.norm(moves[mv][:2]) < 0.03  # turning in place
     assert np.abs(moves["stop"]).max() < 0.01
+
+
+def test_a_blocked_robot_accumulates_a_bounded_residual():
+    """Odometry that does not move (a robot against a wall) while a forward-and-turn twist plays: the residuals
+    stop at their bounds, and a zero twist afterwards still drives (finishing the residual) rather than braking."""
+    robot = DiffDrive()
+    ctl = BD.VelocityController()
+    obs = jnp.zeros(8).at[2].set(1.0)  # at rest, heading 0
+    ctrl = jnp.zeros(2)
+    for _ in range(200):
+        wheels, ctrl = ctl(robot, obs, jnp.array([0.2, 0.5]), ctrl)
+    assert abs(float(ctrl[0])) == pytest.approx(ctl.max_residual_m)
+    assert abs(float(ctrl[1])) == pytest.approx(ctl.max_residual_rad)
+    wheels, _ = ctl(robot, obs, jnp.zeros(2), ctrl)
+    assert np.all(np.isfinite(np.asarray(wheels))) and np.abs(np.asarray(wheels)).max() > 0
