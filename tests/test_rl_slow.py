@@ -41,11 +41,18 @@ def test_ppo_improves_return(name):
     env = _env(name)
     ppo = make_train(cfg, env)
     ts, m = jax.jit(ppo.train)(jax.random.PRNGKey(0))
-    if name == "mountaincar":  # the stochastic training policy rarely reaches the flag; the greedy one must
+    if name in ("mountaincar", "lap_reach"):
+        # mountaincar: the stochastic training policy rarely reaches the flag; the greedy one must.
+        # lap_reach: only episodes that reach the target end early, so the returns of finished episodes are
+        # ~200 from the first lucky reach on; the greedy policy must reach most new targets instead.
         policy = make_inference_fn(ppo)(ts.params, ts.obs_stats)
-        rets, _ = jax.jit(lambda k: episode_returns(env, policy, k, env.max_steps))(
+        limit = env.max_steps if name == "mountaincar" else env.episode_steps
+        rets, lengths = jax.jit(lambda k: episode_returns(env, policy, k, limit))(
             jax.random.split(jax.random.PRNGKey(1), 10))
-        assert float(rets.max()) > -200.0, rets
+        if name == "mountaincar":
+            assert float(rets.max()) > -200.0, rets
+        else:
+            assert int((lengths < limit).sum()) >= 8, lengths
         return
     first, last = _returns(m)
     assert last > first + 0.1 * abs(first), (first, last)
