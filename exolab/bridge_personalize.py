@@ -52,6 +52,8 @@ METRICS = (("rms_emg_mv", "RMS EMG (mV)"), ("rms_human_torque_nm", "RMS human to
            ("decoder_rmse_deg", "decoder error (deg RMSE)"))
 
 
+SIM_AUX = {"aux_width": 9, "aux_gyro": tuple(range(9))}  # the simulated rig's AUX port: 9 gyroscope channels
+
 @dataclasses.dataclass(frozen=True)
 class OnlineJob:
     small_data: bool = False  # meta-train on the quick simulated dataset (tests)
@@ -230,7 +232,7 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | No
     spawned (9 AUX channels, all gyroscopes). t0: the session's start (monotonic) when the devices keep their own clock.
     """
     if ports is not None:
-        ports = {"aux_width": 9, "aux_gyro": tuple(range(9)), **ports}
+        ports = {**SIM_AUX, **ports}
         if len(ports["aux_gyro"]) != 9 or not all(0 <= c < ports["aux_width"] for c in ports["aux_gyro"]):
             raise ValueError(f"aux_gyro must name the 9 gyroscope channels among the {ports['aux_width']} AUX "
                              f"channels, got {ports['aux_gyro']}")
@@ -257,7 +259,7 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | No
         if rig is not None:
             p = rig.ports
             ports = {"actuator": p["actuator"], "encoders": p["encoders"], "emg": ("127.0.0.1", p["emg"]),
-                     "aux": ("127.0.0.1", p["aux"]), "aux_width": 9, "aux_gyro": tuple(range(9))}
+                     "aux": ("127.0.0.1", p["aux"]), **SIM_AUX}
         act, enc = boards.BoardLink(ports["actuator"]), boards.BoardLink(ports["encoders"])
         links += [act, enc]
         emg = trigno.StreamClient(*ports["emg"], trigno.EMG_CHANNELS)

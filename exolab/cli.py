@@ -240,8 +240,7 @@ def cmd_bci(args: argparse.Namespace) -> int:
             data=args.data, subjects=args.subjects, window=args.window, decoders=tuple(args.decoders),
             protocols=tuple(args.protocols), optimizers=tuple(args.optimizers), lrs=tuple(args.lrs),
             epochs=args.epochs, batch=args.batch, exclude_rejected=not args.keep_rejected, seed=args.seed,
-            demo=not args.no_demo, fold_mode=args.fold_mode,
-            epoch_mode=args.epoch_mode)
+            demo=not args.no_demo, fold_mode=args.fold_mode, epoch_mode=args.epoch_mode)
         bci.run(job, pathlib.Path(args.out))
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
