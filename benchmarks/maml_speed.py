@@ -69,7 +69,8 @@ def _compile(ts, decoder, cfg: MAMLConfig, seeds: int, unroll: int | None):
 
 
 def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, workers: int,
-           unrolls: tuple[int, ...] = (1,), shots: tuple[int, ...] = (1, 2, 3, 4)) -> None:
+           unrolls: tuple[int, ...] = (1,), shots: tuple[int, ...] = (1, 2, 3, 4),
+           ways: tuple[int, ...] = (5, 8, 10)) -> None:
     """Print each Table I configuration's compile and epoch time and the sweep's projected wall time.
 
     Configurations compile concurrently in `workers` threads (XLA compiles outside the GIL), then each
@@ -77,7 +78,7 @@ def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, work
     recurrent `unroll` (the same functions; the attention decoder has no recurrent scan and runs once).
     """
     grid = [(d, u, n, k) for d in decoders for u in (unrolls if d in RECURRENT else unrolls[:1])
-            for n in (5, 8, 10) for k in shots]
+            for n in ways for k in shots]
     t = time.perf_counter()
     with ThreadPoolExecutor(max_workers=workers) as pool:
         futures = [pool.submit(_compile, ts, d, MAMLConfig(n_way=n, k_shot=k, windows_per_shot=windows), seeds, u)
@@ -104,7 +105,7 @@ def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, work
             run_s[v] += 4000 * e
         print(f"| {d} | {u if d in RECURRENT else '—'} | {n} | {k} | {c:.1f} | {e * 1e3:.1f} | {4000 * e:.0f} |",
               flush=True)
-    n_cfg = len(decoders) * 3 * len(shots)
+    n_cfg = len(decoders) * len(ways) * len(shots)
     for u in unrolls:
         print(f"\nprojected sweep time of these {n_cfg} configurations × 4000 epochs × {seeds} seeds, unroll {u}: "
               f"{run_s[u] / 3600:.2f} h running (+ {compile_wall:.0f} s compiling all {len(grid)} programs)",
@@ -150,6 +151,7 @@ def main() -> None:
     p.add_argument("--skip-base", action="store_true", help="only the --table1 timings")
     p.add_argument("--unroll", default="1", help="comma-separated LSTM scan unroll factors timed by --table1")
     p.add_argument("--shots", default="1,2,3,4", help="K values timed by --table1")
+    p.add_argument("--ways", default="5,8,10", help="N values timed by --table1")
     a = p.parse_args()
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}", flush=True)
     t = time.perf_counter()
@@ -170,7 +172,8 @@ def main() -> None:
     if a.table1:
         alias = {short: name for name, short in SHORT.items()}  # the sweep's names work here too
         table1(ts, [alias.get(d, d) for d in a.decoders.split(",")], a.windows, a.seeds, a.repeats, a.compile_workers,
-               tuple(int(u) for u in a.unroll.split(",")), tuple(int(k) for k in a.shots.split(",")))
+               tuple(int(u) for u in a.unroll.split(",")), tuple(int(k) for k in a.shots.split(",")),
+               tuple(int(n) for n in a.ways.split(",")))
 
 if __name__ == "__main__":
     main()
