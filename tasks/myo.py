@@ -24,6 +24,7 @@ request, the raw streams. Deterministic from the key.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 
 import jax
@@ -141,6 +142,14 @@ def user_traits(user: dict, cfg: MyoConfig) -> dict:
 
 def _simulate(robot, model, in_axes, params, n_steps):
     """Batched closed-loop rollouts. params: dict of (B, ...) arrays; returns (q, gyro, tau_h) (B, n_steps, .)."""
+    leaves, treedef = jax.tree_util.tree_flatten(in_axes)
+    return _rollouts(robot, tuple(leaves), treedef, n_steps)(model, params)
+
+
+@functools.lru_cache(maxsize=8)
+def _rollouts(robot, axes_leaves, axes_treedef, n_steps):
+    """The jitted, vmapped rollout for one robot, model batch layout and length (cached: a second dataset of the
+    same shape in the same process skips tracing and compiling)."""
     dt = robot.dt
     c = robot.config
 
@@ -168,8 +177,13 @@ def _simulate(robot, model, in_axes, params, n_steps):
 
         return jax.lax.scan(body, s, jnp.arange(n_steps) * dt)[1]
 
-    p_axes = jax.tree.map(lambda _: 0, params)
-    return jax.jit(jax.vmap(one, in_axes=(in_axes, p_axes)))(model, params)
+    in_axes = jax.tree_util.tree_unflatten(axes_treedef, axes_leaves)
+    return jax.jit(jax.vmap(one, in_axes=(in_axes, 0)))
+
+
+@functools.cache
+def _robot() -> exo3.Exo3:
+    return exo3.Exo3()
 
 
 def _band_noise(rng, n, sos):
@@ -229,7 +243,7 @@ def make_dataset(config: MyoConfig | None = None, key=None, keep_raw: bool = Fal
     key = jax.random.PRNGKey(0) if key is None else key
     users = sample_users(key, cfg.n_users)
     traits = [user_traits(u, cfg) for u in users]
-    robot = exo3.Exo3()
+    robot = _robot()
     entries = list(itertools.product(range(cfg.n_users), range(len(MOVEMENTS)), range(cfg.n_reps)))
     rng = np.random.default_rng(users[0]["seed"] + 1)
     dur = [traits[u]["pace"] * rng.uniform(0.9, 1.1) for u, _, _ in entries]
