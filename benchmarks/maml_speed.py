@@ -23,6 +23,7 @@ import optax
 
 from exolab.sweep import SHORT
 from learners.maml import MAMLConfig, decoder_predict, make_maml
+from learners.maml_grid import GridMAML
 from learners.networks.decoders import DECODERS, make_decoder
 from tasks import myo
 from tasks.taskset import normalise, sample_episode, stats
@@ -42,11 +43,13 @@ def _time(f, *args, repeats: int):
 RECURRENT = ("bilstm", "cnn_bilstm", "parallel_cnn_lstm")  # decoders with an `unroll` hyper-parameter
 
 
-def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, unroll: int | None = None):
-    """(jitted epoch over `seeds` restarts, its arguments); `unroll` for the recurrent decoders' scans."""
+def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, unroll: int | None = None, shapes=None):
+    """(jitted epoch over `seeds` restarts, its arguments); `unroll` for the recurrent decoders' scans;
+    `shapes` ((n_way, k_shot), ...): those configurations as one GridMAML program instead of cfg's."""
     hp = {"unroll": unroll} if unroll is not None and decoder in RECURRENT else {}
     dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1], **hp)
     maml = make_maml(cfg, decoder_predict(dec))
+    maml = maml if shapes is None else GridMAML(maml, tuple(shapes))
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     p0 = jax.vmap(lambda k: dec.init(k, ts.signals[0, 0, : ts.window]))(keys)
     state = jax.vmap(maml.init)(p0)
@@ -60,9 +63,9 @@ def vmapped_epoch_s(ts, decoder, cfg: MAMLConfig, seeds: int, repeats: int):
     return _time(lambda *a: step(*a)[0], *args, repeats=repeats)
 
 
-def _compile(ts, decoder, cfg: MAMLConfig, seeds: int, unroll: int | None):
+def _compile(ts, decoder, cfg: MAMLConfig, seeds: int, unroll: int | None, shapes=None):
     """(ahead-of-time compiled epoch, its arguments, compile seconds); runs in a worker thread."""
-    step, args = _vmapped_epoch(ts, decoder, cfg, seeds, unroll)
+    step, args = _vmapped_epoch(ts, decoder, cfg, seeds, unroll, shapes)
     t = time.perf_counter()
     compiled = step.lower(*args).compile()
     return compiled, args, time.perf_counter() - t
@@ -70,12 +73,14 @@ def _compile(ts, decoder, cfg: MAMLConfig, seeds: int, unroll: int | None):
 
 def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, workers: int,
            unrolls: tuple[int, ...] = (1,), shots: tuple[int, ...] = (1, 2, 3, 4),
-           ways: tuple[int, ...] = (5, 8, 10)) -> None:
+           ways: tuple[int, ...] = (5, 8, 10), grid: bool = False) -> None:
     """Print each Table I configuration's compile and epoch time and the sweep's projected wall time.
 
     Configurations compile concurrently in `workers` threads (XLA compiles outside the GIL), then each
     compiled epoch is timed alone on the device. Projection = compile wall time + Σ 4000 × epoch time, per
     recurrent `unroll` (the same functions; the attention decoder has no recurrent scan and runs once).
+    With `grid`, also each decoder's configurations as one GridMAML program (`exolab sweep --group all`):
+    its epoch time against the sum of the configurations' own.
     """
     grid = [(d, u, n, k) for d in decoders for u in (unrolls if d in RECURRENT else unrolls[:1])
             for n in ways for k in shots]
@@ -89,6 +94,7 @@ def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, work
           f"| decoder | unroll | N | K | compile s (concurrent) | epoch ms ({seeds} seeds) | 4000 epochs s |\n"
           "|---|---|---|---|---|---|---|", flush=True)
     run_s = {u: 0.0 for u in unrolls}
+    single: dict = {}  # (decoder, unroll) -> [((n, k), epoch s)] of the configurations that ran
     for (d, u, n, k), fut in zip(grid, futures, strict=True):
         try:
             compiled, args, c = fut.result()
@@ -103,12 +109,41 @@ def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, work
             continue
         for v in unrolls if d not in RECURRENT else (u,):
             run_s[v] += 4000 * e
+        single[(d, u)] = single.get((d, u), []) + [((n, k), e)]
         print(f"| {d} | {u if d in RECURRENT else '—'} | {n} | {k} | {c:.1f} | {e * 1e3:.1f} | {4000 * e:.0f} |",
               flush=True)
     n_cfg = len(decoders) * len(ways) * len(shots)
     for u in unrolls:
         print(f"\nprojected sweep time of these {n_cfg} configurations × 4000 epochs × {seeds} seeds, unroll {u}: "
               f"{run_s[u] / 3600:.2f} h running (+ {compile_wall:.0f} s compiling all {len(grid)} programs)",
+              flush=True)
+    if grid:
+        _grid_table(ts, single, windows, seeds, repeats)
+
+
+def _grid_table(ts, single: dict, windows: int, seeds: int, repeats: int) -> None:
+    """Each decoder's configurations as one GridMAML program: epoch time vs the sum of their own epochs."""
+    print(f"\n| decoder | unroll | configurations | compile s | grid epoch ms ({seeds} seeds) | Σ own epochs ms "
+          "| speed-up | 4000 epochs s |\n|---|---|---|---|---|---|---|---|", flush=True)
+    total = {}
+    with ThreadPoolExecutor(max_workers=max(1, len(single))) as pool:  # compile concurrently, time alone
+        futures = {g: pool.submit(_compile, ts, g[0], MAMLConfig(windows_per_shot=windows), seeds, g[1],
+                                  [s for s, _ in runs]) for g, runs in single.items()}
+        wait(list(futures.values()))
+    for (d, u), runs in single.items():
+        shapes = [s for s, _ in runs]
+        own = sum(e for _, e in runs)
+        try:
+            compiled, args, c = futures[(d, u)].result()
+            _, e = _time(lambda *a, f=compiled: f(*a)[0], *args, repeats=repeats)
+        except (jax.errors.JaxRuntimeError, ValueError) as err:
+            print(f"| {d} | {u} | {len(shapes)} | N/A | N/A | {own * 1e3:.1f} | N/A | {str(err).splitlines()[0]} |")
+            continue
+        total[u] = total.get(u, 0.0) + 4000 * e
+        print(f"| {d} | {u if d in RECURRENT else '—'} | {len(shapes)} | {c:.1f} | {e * 1e3:.1f} | {own * 1e3:.1f} | "
+              f"{own / e:.2f}× | {4000 * e:.0f} |", flush=True)
+    for u, t in total.items():
+        print(f"\nprojected sweep time with one grid program per decoder, unroll {u}: {t / 3600:.2f} h running",
               flush=True)
 
 
@@ -152,6 +187,8 @@ def main() -> None:
     p.add_argument("--unroll", default="1", help="comma-separated LSTM scan unroll factors timed by --table1")
     p.add_argument("--shots", default="1,2,3,4", help="K values timed by --table1")
     p.add_argument("--ways", default="5,8,10", help="N values timed by --table1")
+    p.add_argument("--grid", action="store_true",
+                   help="with --table1, also time each decoder's configurations as one GridMAML program")
     a = p.parse_args()
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}", flush=True)
     t = time.perf_counter()
@@ -173,7 +210,7 @@ def main() -> None:
         alias = {short: name for name, short in SHORT.items()}  # the sweep's names work here too
         table1(ts, [alias.get(d, d) for d in a.decoders.split(",")], a.windows, a.seeds, a.repeats, a.compile_workers,
                tuple(int(u) for u in a.unroll.split(",")), tuple(int(k) for k in a.shots.split(",")),
-               tuple(int(n) for n in a.ways.split(",")))
+               tuple(int(n) for n in a.ways.split(",")), a.grid)
 
 if __name__ == "__main__":
     main()

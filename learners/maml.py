@@ -94,15 +94,22 @@ class MAML:
     def init(self, params) -> MetaState:
         return MetaState(params, self.outer_opt.init(params), jnp.zeros((), jnp.int32))
 
-    def task_loss(self, params, x, y):
-        return self.loss(self.predict(params, x), y)
+    def task_loss(self, params, x, y, w=None):
+        """loss(predict(params, x), y); with window weights w (B,) of 0 or 1, the mean loss of the windows of
+        weight 1 (the same value for a loss that is a mean over windows, as the MSE is)."""
+        pred = self.predict(params, x)
+        if w is None:
+            return self.loss(pred, y)
+        per_window = jax.vmap(lambda p, t: self.loss(p[None], t[None]))(pred, y)
+        return jnp.sum(w * per_window) / jnp.maximum(jnp.sum(w), 1.0)  # a padded task (all w 0) has loss 0
 
-    def adapt(self, params, x, y, steps: int | None = None):
-        """Inner loop on one task's support set x (B, W, C), y (B, T, D): (adapted params, losses (steps,))."""
+    def adapt(self, params, x, y, steps: int | None = None, w=None):
+        """Inner loop on one task's support set x (B, W, C), y (B, T, D), window weights w (B,) or None:
+        (adapted params, losses (steps,))."""
 
         def body(carry, _):
             p, s = carry
-            loss, g = jax.value_and_grad(self.task_loss)(p, x, y)
+            loss, g = jax.value_and_grad(self.task_loss)(p, x, y, w)
             if self.config.first_order:
                 g = jax.lax.stop_gradient(g)
             u, s = self.inner_opt.update(g, s, p)
@@ -114,17 +121,37 @@ class MAML:
                                       unroll=n if n <= 8 else 1)
         return p, losses
 
-    def meta_loss(self, params, episode):
-        """Mean query loss after adaptation over the episode's tasks, with inner/outer metrics."""
+    def meta_loss(self, params, episode, weights=None):
+        """Mean query loss after adaptation over the episode's tasks, with inner/outer metrics.
 
-        def per_task(sx, sy, qx, qy):
-            p, inner = self.adapt(params, sx, sy)
-            return self.task_loss(p, qx, qy), inner
+        weights: None, or (support (N, Bs), query (N, Bq), task (N,)) weights of a padded episode (see
+        learners.maml_grid): padding gets weight 0 and the loss is that of the unpadded episode.
+        """
+        sw, qw, tw = weights if weights is not None else (None, None, None)
 
-        query, inner = jax.vmap(per_task)(episode.support_x, episode.support_y, episode.query_x, episode.query_y)
-        metrics = {"inner/first_loss": inner[:, 0].mean(), "inner/last_loss": inner[:, -1].mean(),
-                   "outer/query_loss": query.mean()}
-        return query.mean(), metrics
+        def per_task(sx, sy, qx, qy, sw, qw):
+            p, inner = self.adapt(params, sx, sy, w=sw)
+            return self.task_loss(p, qx, qy, qw), inner
+
+        query, inner = jax.vmap(per_task, in_axes=(0, 0, 0, 0, None if sw is None else 0, None if qw is None else 0))(
+            episode.support_x, episode.support_y, episode.query_x, episode.query_y, sw, qw)
+        mean = jnp.mean if tw is None else (lambda v: jnp.sum(tw * v) / jnp.sum(tw))
+        metrics = {"inner/first_loss": mean(inner[:, 0]), "inner/last_loss": mean(inner[:, -1]),
+                   "outer/query_loss": mean(query)}
+        return mean(query), metrics
+
+    def episode(self, ts: TaskSet, train_tasks, train_shots, key, norm=None):
+        """The outer epoch's N-way K-shot episode drawn with `key`, normalised by `norm` if given."""
+        c = self.config
+        episode = sample_episode(key, ts, train_tasks, c.n_way, c.k_shot, c.windows_per_shot, train_shots)
+        return episode if norm is None else normalise_episode(episode, *norm)
+
+    def update(self, state: MetaState, episode, weights=None):
+        """One meta-gradient step on `episode` (see meta_loss for weights): (new state, metrics)."""
+        grads, metrics = jax.grad(self.meta_loss, has_aux=True)(state.params, episode, weights)
+        updates, opt_state = self.outer_opt.update(grads, state.opt_state, state.params)
+        metrics["outer/grad_norm"] = optax.tree.norm(grads)
+        return MetaState(optax.apply_updates(state.params, updates), opt_state, state.epoch + 1), metrics
 
     def outer_step(self, state: MetaState, ts: TaskSet, train_tasks, train_shots, key, norm=None):
         """One outer epoch on an episode drawn with `key`: (new state, metrics).
@@ -132,15 +159,10 @@ class MAML:
         norm: optional (signal (mean, std), target (mean, std)) applied to the sampled windows, so that
         seeds with different splits share one un-normalised task set.
         """
-        c = self.config
-        episode = sample_episode(key, ts, train_tasks, c.n_way, c.k_shot, c.windows_per_shot, train_shots)
-        episode = episode if norm is None else normalise_episode(episode, *norm)
+        episode = self.episode(ts, train_tasks, train_shots, key, norm)
         if self.episode_sharding is not None:  # the task axis spread over devices (learners.sharding)
             episode = jax.lax.with_sharding_constraint(episode, self.episode_sharding)
-        grads, metrics = jax.grad(self.meta_loss, has_aux=True)(state.params, episode)
-        updates, opt_state = self.outer_opt.update(grads, state.opt_state, state.params)
-        metrics["outer/grad_norm"] = optax.tree.norm(grads)
-        return MetaState(optax.apply_updates(state.params, updates), opt_state, state.epoch + 1), metrics
+        return self.update(state, episode)
 
     def evaluate(self, params, ts: TaskSet, test_tasks, key, test_shots=None, k_shot: int | None = None,
                  norm=None):

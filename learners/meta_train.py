@@ -42,6 +42,20 @@ def make_evaluator(maml: MAML, ts, pools, norm, key, targets_in_rad: bool = True
                            f(params, pools["test_tasks"], pools["test_shots"], norm, ts).items()}
 
 
+
+def make_grid_evaluator(grid, ts, pools, norm, key, targets_in_rad: bool = True) -> Callable:
+    """`make_evaluator` for a `learners.maml_grid.GridMAML`: params (S, C, ...) -> dict of per-seed lists of
+    per-configuration values (S × C), each configuration evaluated with its own K (one program per K)."""
+    by_k = {}
+    for m in grid.members:
+        by_k.setdefault(m.config.k_shot, make_evaluator(m, ts, pools, norm, key, targets_in_rad))
+
+    def evaluate(params):
+        rs = [by_k[m.config.k_shot](jax.tree.map(lambda a, c=c: a[:, c], params)) for c, m in enumerate(grid.members)]
+        return {k: [list(v) for v in zip(*(r[k] for r in rs), strict=True)] for k in rs[0]}
+
+    return evaluate
+
 def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: int,
           evaluate: Callable | None = None, checkpointer: Checkpointer | None = None,
           description: dict | None = None, progress: Callable | None = None, mesh=None):

@@ -147,3 +147,31 @@ def test_bad_configs_are_rejected_with_clear_errors(ts):
         pools, norm = _pools(ts)
         train(make_maml(CFG, mlp), jax.vmap(mlp_init)(jax.random.PRNGKey(0)[None]), ts, pools, norm,
               jax.random.PRNGKey(0)[None], epochs=2, eval_every=2, checkpointer=Checkpointer("/tmp/unused", 3))
+
+
+def test_configurations_trained_as_one_grid_follow_their_standalone_runs(ts):
+    """GridMAML pads each configuration's episode and weights the padding 0: params, training metrics and
+    evaluations equal each configuration's own run up to rounding."""
+    from learners.maml_grid import GridMAML
+    from learners.meta_train import make_grid_evaluator
+
+    pools, norm = _pools(ts, 2)
+    cfg = dataclasses.replace(CFG, epochs=4, eval_every=2)
+    base = make_maml(cfg, mlp)
+    shapes = ((3, 1), (5, 2), (2, 3))
+    grid = GridMAML(base, shapes)
+    keys = jax.random.split(jax.random.PRNGKey(11), 2)
+    p0 = jax.vmap(mlp_init)(keys)
+    ev = make_grid_evaluator(grid, ts, pools, norm, jax.random.PRNGKey(9), targets_in_rad=False)
+    state, hist = train(grid, p0, ts, pools, norm, keys, epochs=4, eval_every=2, evaluate=ev)
+    assert state.params["w2"].shape == (2, 3, 32, 32)
+    for c, m in enumerate(grid.members):
+        assert (m.config.n_way, m.config.k_shot) == shapes[c]
+        ev1 = make_evaluator(m, ts, pools, norm, jax.random.PRNGKey(9), targets_in_rad=False)
+        one, h1 = train(m, p0, ts, pools, norm, keys, epochs=4, eval_every=2, evaluate=ev1)
+        np.testing.assert_allclose(state.params["w2"][:, c], one.params["w2"], rtol=1e-4, atol=1e-5)
+        for rec, rec1 in zip(hist, h1, strict=True):
+            for k in ("train/query_loss", "inner/first_loss", "test/after"):
+                np.testing.assert_allclose(np.asarray(rec[k])[:, c], rec1[k], rtol=1e-4)
+    # the configurations really differ (else the test could not tell them apart)
+    assert not np.allclose(state.params["w2"][:, 0], state.params["w2"][:, 1])
