@@ -154,7 +154,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     data_cfg = dataclasses.replace(personalize.default_config(), small_data=args.small)
     try:
         sweep.sweep(pathlib.Path(args.out), decoders, args.ways, args.shots, args.seeds, mc, data_cfg,
-                    scenario=args.scenario, devices=args.devices,
+                    scenario=args.scenario, devices=args.devices, group=args.group,
                     bar_factory=lambda n: tqdm(total=n, desc="sweep", unit="config", file=sys.stderr))
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
@@ -388,8 +388,9 @@ def build_parser() -> argparse.ArgumentParser:
         "sweep",
         help="the study's Table I grid: decoders × N-way × K-shot × seeds, resumable",
         description="Meta-train every (decoder, N-way, K-shot) configuration by MAML with --seeds random restarts "
-        "(one vmapped program per configuration) and write results.csv, table.md, heatmap.png and "
-        "curves/*.png to --out. A rerun skips configurations already done; one that cannot run is N/A.",
+        "(one vmapped program per configuration, or per group with --group) and write results.csv, table.md, "
+        "heatmap.png and curves/*.png to --out. A rerun skips configurations already done; one that cannot run "
+        "is N/A.",
     )
     sw.add_argument("--models", type=_csv(str), default=["attention", "bilstm", "cnn_bilstm", "ibpa"],
                     help="comma-separated decoders (default: attention,bilstm,cnn_bilstm,ibpa)")
@@ -404,6 +405,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", default="runs/sweep", help="output folder (default: %(default)s)")
     sw.add_argument("--devices", type=int, default=1,
                     help="split each configuration's seeds over this many devices (default: 1)")
+    sw.add_argument("--group", choices=("none", "ways", "all"), default="none",
+                    help="train configurations together as one padded program (same episodes and losses): "
+                    "ways = the N values of each decoder and K, all = every configuration of a decoder "
+                    "(default: none, one program each)")
     sw.set_defaults(fn=cmd_sweep)
     sc = sub.add_parser(
         "scenarios",

@@ -5,6 +5,11 @@ Each configuration meta-trains one decoder by MAML with all seeds as one vmapped
 a rerun skips configurations already stored. A configuration that fails (out of memory, invalid
 N/K for the split) is stored as N/A with the reason. At the end: results.csv, table.md (mean ± SD over
 seeds of the final evaluation query MSE after adaptation), heatmap.png and curves/<name>.png.
+
+`group` trains several configurations of one decoder as one `learners.maml_grid.GridMAML` program (the
+same episodes and losses as their own runs): "ways" groups the N values of each (decoder, K), "all"
+every configuration of a decoder; "none" runs one program per configuration. A group that fails to run
+(memory) falls back to its configurations one by one.
 """
 
 from __future__ import annotations
@@ -21,7 +26,8 @@ import numpy as np
 from exolab import personalize
 from learners.export import atomic_write
 from learners.maml import MAMLConfig, decoder_predict, make_maml
-from learners.meta_train import make_evaluator, train
+from learners.maml_grid import GridMAML
+from learners.meta_train import make_evaluator, make_grid_evaluator, train
 from learners.networks.decoders import make_decoder
 from tasks.taskset import stats
 
@@ -50,33 +56,104 @@ def run_config(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, seeds: i
             "before_mse": last["test/before"], "wall_s": time.perf_counter() - t, "history": hist}
 
 
+def run_group(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, shapes, seeds: int, key,
+              mesh=None) -> list[dict]:
+    """Meta-train the (n_way, k_shot) `shapes` of one decoder as one GridMAML program; one record per shape,
+    each as `run_config` would give it (wall_s is the group's, shared)."""
+    S = seeds
+    norm, pools = personalize.seeded(st, S), personalize.seeded(split, S)
+    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
+    keys = jax.random.split(jax.random.fold_in(key, 1), S)
+    example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
+    params0 = jax.vmap(lambda k: dec.init(k, example))(keys)
+    grid = GridMAML(make_maml(maml_cfg, decoder_predict(dec)), tuple(shapes))
+    ev = make_grid_evaluator(grid, ts, pools, norm, jax.random.fold_in(key, 2), meta["targets_in_rad"])
+    t = time.perf_counter()
+    _, hist = train(grid, params0, ts, pools, norm, keys, epochs=maml_cfg.epochs, eval_every=maml_cfg.eval_every,
+                    evaluate=ev, mesh=mesh)
+    wall = time.perf_counter() - t
+    names = [config_name(decoder, n, k) for n, k in shapes]
+    records = []
+    for c in range(len(shapes)):
+        h = [{k: v if k == "epoch" else [row[c] for row in v] for k, v in r.items()} for r in hist]
+        records.append({"status": "ok", "final_mse": h[-1]["test/after"],
+                        "final_rmse_deg": h[-1].get("test/after_rmse_deg"), "before_mse": h[-1]["test/before"],
+                        "wall_s": wall, "trained_with": names, "history": h})
+    return records
+
+
+GROUPS = ("none", "ways", "all")
+
+
+def _groups(todo, group: str) -> list[list[tuple[str, int, int]]]:
+    """The configurations to train together: one each, per (decoder, K), or per decoder."""
+    if group not in GROUPS:
+        raise ValueError(f"group must be one of {', '.join(GROUPS)}, got {group!r}")
+    if group == "none":
+        return [[g] for g in todo]
+    by = {}
+    for d, n, k in todo:
+        by.setdefault((d, k) if group == "ways" else d, []).append((d, n, k))
+    return list(by.values())
+
+
+def _na(e: Exception) -> dict:
+    return {"status": "N/A", "reason": f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"}
+
+
 def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLConfig, data_cfg, key=None,
-          scenario: str = "new_users", bar_factory=None, log=print, devices: int = 1) -> list[dict]:
+          scenario: str = "new_users", bar_factory=None, log=print, devices: int = 1,
+          group: str = "none") -> list[dict]:
     """Run every (decoder, N, K) not already in out/configs; write the CSV, Markdown table and plots.
-    `devices` > 1 splits each configuration's seeds over that many devices."""
+    `devices` > 1 splits each configuration's seeds over that many devices; `group`: see the module."""
     key = jax.random.PRNGKey(0) if key is None else key
     mesh = personalize.seed_mesh(devices, seeds)
     (out / "configs").mkdir(parents=True, exist_ok=True)
     grid = list(itertools.product(decoders, ways, shots))
     todo = [g for g in grid if not (out / "configs" / f"{config_name(*g)}.json").exists()]
+    groups = _groups(todo, group)
     log(f"{len(grid)} configurations, {len(grid) - len(todo)} already done in {out / 'configs'}")
     if todo:
         ts, split, meta = personalize.build_data(data_cfg, key, scenario=scenario)
         st = stats(ts, split["train_tasks"], split["train_shots"])
         bar = bar_factory(len(todo)) if bar_factory else None
-        for dec, n, k in todo:
-            name = config_name(dec, n, k)
-            if bar:
-                bar.set_postfix_str(name)
-            cfg = dataclasses.replace(maml_cfg, n_way=n, k_shot=k)
-            try:
-                rec = run_config(ts, split, st, meta, dec, cfg, seeds, key, mesh)
-            except (ValueError, MemoryError, jax.errors.JaxRuntimeError) as e:
-                rec = {"status": "N/A", "reason": f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"}
-            rec |= {"decoder": dec, "ways": n, "shots": k, "seeds": seeds, "epochs": cfg.epochs}
-            atomic_write(out / "configs" / f"{name}.json", (json.dumps(rec) + "\n").encode())
+
+        def store(dec, n, k, rec):
+            rec |= {"decoder": dec, "ways": n, "shots": k, "seeds": seeds, "epochs": maml_cfg.epochs}
+            atomic_write(out / "configs" / f"{config_name(dec, n, k)}.json", (json.dumps(rec) + "\n").encode())
             if bar:
                 bar.update(1)
+
+        def run_alone(dec, n, k):
+            try:
+                return run_config(ts, split, st, meta, dec, dataclasses.replace(maml_cfg, n_way=n, k_shot=k),
+                                  seeds, key, mesh)
+            except (ValueError, MemoryError, jax.errors.JaxRuntimeError) as e:
+                return _na(e)
+
+        for members in groups:
+            if bar:
+                bar.set_postfix_str(" + ".join(config_name(*g) for g in members))
+            if len(members) == 1:
+                store(*members[0], run_alone(*members[0]))
+                continue
+            runnable = []
+            for d, n, k in members:  # a configuration the split cannot hold is N/A before the group runs
+                try:
+                    m = make_maml(dataclasses.replace(maml_cfg, n_way=n, k_shot=k), lambda p, x: x)
+                    jax.eval_shape(lambda kk, m=m: m.episode(ts, split["train_tasks"], split["train_shots"], kk),
+                                   key)
+                    runnable.append((d, n, k))
+                except ValueError as e:
+                    store(d, n, k, _na(e))
+            try:
+                recs = run_group(ts, split, st, meta, members[0][0], maml_cfg, [(n, k) for _, n, k in runnable],
+                                 seeds, key, mesh) if runnable else []
+            except (MemoryError, jax.errors.JaxRuntimeError) as e:
+                log(f"group {[config_name(*g) for g in runnable]} failed ({type(e).__name__}); one by one instead")
+                recs = [run_alone(*g) for g in runnable]
+            for g, rec in zip(runnable, recs, strict=True):
+                store(*g, rec)
         if bar:
             bar.close()
     records = [json.loads((out / "configs" / f"{config_name(*g)}.json").read_text()) for g in grid]

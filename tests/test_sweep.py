@@ -47,3 +47,21 @@ def test_sweep_cli_rejects_bad_arguments(capsys):
     assert cli.main(["sweep", "--scenario", "mars"]) == 2
     assert "unknown --scenario" in capsys.readouterr().err
     assert cli.main(["sweep", "--shots", "0"]) == 2
+
+
+def test_grouped_sweep_gives_the_configurations_own_results(tmp_path, monkeypatch):
+    """--group all trains a decoder's configurations as one padded program: the same final losses as one
+    program each, and a configuration the split cannot hold is still N/A on its own."""
+    monkeypatch.setattr(personalize, "build_data", tiny_data)
+    mc = MAMLConfig(epochs=2, eval_every=1, windows_per_shot=2, eval_windows_per_shot=2)
+    kw = dict(decoders=["bilstm"], ways=[2, 3], shots=[1, 2, 3], seeds=2, maml_cfg=mc,
+              data_cfg=personalize.default_config(), log=lambda *a: None)
+    alone = sweep.sweep(tmp_path / "alone", **kw)
+    grouped = sweep.sweep(tmp_path / "grouped", **kw, group="all")
+    assert [r["status"] for r in grouped] == ["ok", "ok", "N/A", "ok", "ok", "N/A"]
+    for a, g in zip(alone, grouped, strict=True):
+        assert (a["ways"], a["shots"], a["status"]) == (g["ways"], g["shots"], g["status"])
+        if a["status"] == "ok":
+            np.testing.assert_allclose(g["final_mse"], a["final_mse"], rtol=1e-4)
+            assert len(g["trained_with"]) == 4 and len(g["history"]) == len(a["history"])
+    assert (tmp_path / "grouped" / "table.md").read_text().count("N/A") == 2
