@@ -38,48 +38,45 @@ def config_name(decoder: str, ways: int, shots: int) -> str:
     return f"{SHORT.get(decoder, decoder)}_{ways}way_{shots}shot"
 
 
-def run_config(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, seeds: int, key, mesh=None) -> dict:
-    """Meta-train one configuration; returns its record (status ok, per-seed final losses, curve)."""
-    S = seeds
-    norm, pools = personalize.seeded(st, S), personalize.seeded(split, S)
+def _train(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, seeds: int, key, mesh, shapes=None):
+    """Meta-train maml_cfg, or the (n_way, k_shot) `shapes` as one GridMAML program: (history, wall s)."""
+    norm, pools = personalize.seeded(st, seeds), personalize.seeded(split, seeds)
     dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
-    keys = jax.random.split(jax.random.fold_in(key, 1), S)
+    keys = jax.random.split(jax.random.fold_in(key, 1), seeds)
     example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
     params0 = jax.vmap(lambda k: dec.init(k, example))(keys)
-    maml = make_maml(maml_cfg, decoder_predict(dec))
-    ev = make_evaluator(maml, ts, pools, norm, jax.random.fold_in(key, 2), meta["targets_in_rad"])
+    learner = make_maml(maml_cfg, decoder_predict(dec))
+    ev_key = jax.random.fold_in(key, 2)
+    if shapes is None:
+        ev = make_evaluator(learner, ts, pools, norm, ev_key, meta["targets_in_rad"])
+    else:
+        learner = GridMAML(learner, tuple(shapes))
+        ev = make_grid_evaluator(learner, ts, pools, norm, ev_key, meta["targets_in_rad"])
     t = time.perf_counter()
-    _, hist = train(maml, params0, ts, pools, norm, keys, epochs=maml_cfg.epochs, eval_every=maml_cfg.eval_every,
-                    evaluate=ev, mesh=mesh)
+    _, hist = train(learner, params0, ts, pools, norm, keys, epochs=maml_cfg.epochs,
+                    eval_every=maml_cfg.eval_every, evaluate=ev, mesh=mesh)
+    return hist, time.perf_counter() - t
+
+
+def _record(hist, wall: float) -> dict:
     last = hist[-1]
     return {"status": "ok", "final_mse": last["test/after"], "final_rmse_deg": last.get("test/after_rmse_deg"),
-            "before_mse": last["test/before"], "wall_s": time.perf_counter() - t, "history": hist}
+            "before_mse": last["test/before"], "wall_s": wall, "history": hist}
+
+
+def run_config(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, seeds: int, key, mesh=None) -> dict:
+    """Meta-train one configuration; returns its record (status ok, per-seed final losses, curve)."""
+    return _record(*_train(ts, split, st, meta, decoder, maml_cfg, seeds, key, mesh))
 
 
 def run_group(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, shapes, seeds: int, key,
               mesh=None) -> list[dict]:
     """Meta-train the (n_way, k_shot) `shapes` of one decoder as one GridMAML program; one record per shape,
     each as `run_config` would give it (wall_s is the group's, shared)."""
-    S = seeds
-    norm, pools = personalize.seeded(st, S), personalize.seeded(split, S)
-    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
-    keys = jax.random.split(jax.random.fold_in(key, 1), S)
-    example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
-    params0 = jax.vmap(lambda k: dec.init(k, example))(keys)
-    grid = GridMAML(make_maml(maml_cfg, decoder_predict(dec)), tuple(shapes))
-    ev = make_grid_evaluator(grid, ts, pools, norm, jax.random.fold_in(key, 2), meta["targets_in_rad"])
-    t = time.perf_counter()
-    _, hist = train(grid, params0, ts, pools, norm, keys, epochs=maml_cfg.epochs, eval_every=maml_cfg.eval_every,
-                    evaluate=ev, mesh=mesh)
-    wall = time.perf_counter() - t
+    hist, wall = _train(ts, split, st, meta, decoder, maml_cfg, seeds, key, mesh, shapes)
     names = [config_name(decoder, n, k) for n, k in shapes]
-    records = []
-    for c in range(len(shapes)):
-        h = [{k: v if k == "epoch" else [row[c] for row in v] for k, v in r.items()} for r in hist]
-        records.append({"status": "ok", "final_mse": h[-1]["test/after"],
-                        "final_rmse_deg": h[-1].get("test/after_rmse_deg"), "before_mse": h[-1]["test/before"],
-                        "wall_s": wall, "trained_with": names, "history": h})
-    return records
+    return [_record([{k: v if k == "epoch" else [row[c] for row in v] for k, v in r.items()} for r in hist], wall)
+            | {"trained_with": names} for c in range(len(shapes))]
 
 
 GROUPS = ("none", "ways", "all")
