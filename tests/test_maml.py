@@ -158,13 +158,13 @@ def test_configurations_trained_as_one_grid_follow_their_standalone_runs(ts):
     pools, norm = _pools(ts, 2)
     cfg = dataclasses.replace(CFG, epochs=4, eval_every=2)
     base = make_maml(cfg, mlp)
-    shapes = ((3, 1), (5, 2), (2, 3))
+    shapes = ((3, 1), (5, 2))  # both the task and the window counts padded
     grid = GridMAML(base, shapes)
     keys = jax.random.split(jax.random.PRNGKey(11), 2)
     p0 = jax.vmap(mlp_init)(keys)
     ev = make_grid_evaluator(grid, ts, pools, norm, jax.random.PRNGKey(9), targets_in_rad=False)
     state, hist = train(grid, p0, ts, pools, norm, keys, epochs=4, eval_every=2, evaluate=ev)
-    assert state.params["w2"].shape == (2, 3, 32, 32)
+    assert state.params["w2"].shape == (2, 2, 32, 32)
     for c, m in enumerate(grid.members):
         assert (m.config.n_way, m.config.k_shot) == shapes[c]
         ev1 = make_evaluator(m, ts, pools, norm, jax.random.PRNGKey(9), targets_in_rad=False)

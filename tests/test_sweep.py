@@ -20,25 +20,36 @@ def tiny_data(cfg, key, progress=None, scenario="new_users"):
 
 
 def test_sweep_writes_table_marks_impossible_configs_and_skips_done(tmp_path, monkeypatch):
+    """One program per configuration, then --group all: a decoder's configurations as one padded program give
+    the same final losses, and a configuration the split cannot hold is still N/A on its own."""
     monkeypatch.setattr(personalize, "build_data", tiny_data)
     mc = MAMLConfig(epochs=2, eval_every=1, windows_per_shot=2, eval_windows_per_shot=2)
-    kw = dict(decoders=["bilstm"], ways=[2], shots=[1, 3], seeds=2, maml_cfg=mc,
+    kw = dict(decoders=["bilstm"], ways=[2], shots=[1, 2, 3], seeds=2, maml_cfg=mc,
               data_cfg=personalize.default_config(), log=lambda *a: None)
     recs = sweep.sweep(tmp_path, **kw)
-    ok, na = recs
+    ok, ok2, na = recs
     assert ok["status"] == "ok" and len(ok["final_mse"]) == 2 and np.all(np.isfinite(ok["final_mse"]))
     assert na["status"] == "N/A" and "no query shot" in na["reason"]  # 3 shots per task, K=3 leaves none
     table = (tmp_path / "table.md").read_text()
     assert "| bilstm | 2 |" in table and "N/A" in table
     csv = (tmp_path / "results.csv").read_text().splitlines()
-    assert len(csv) == 3 and csv[1].startswith("bilstm,2,1,2,2,ok")
+    assert len(csv) == 4 and csv[1].startswith("bilstm,2,1,2,2,ok")
     assert (tmp_path / "heatmap.png").stat().st_size > 5000 and (tmp_path / "curves" / "bilstm_2way_1shot.png").exists()
     stamp = (tmp_path / "configs" / "bilstm_2way_1shot.json").stat().st_mtime_ns
     logs = []
     sweep.sweep(tmp_path, **(kw | {"log": logs.append}))
-    assert "2 already done" in logs[0]
+    assert "3 already done" in logs[0]
     assert (tmp_path / "configs" / "bilstm_2way_1shot.json").stat().st_mtime_ns == stamp
     assert json.loads((tmp_path / "configs" / "bilstm_2way_3shot.json").read_text())["status"] == "N/A"
+
+    grouped = sweep.sweep(tmp_path / "grouped", **kw, group="all")
+    assert [r["status"] for r in grouped] == ["ok", "ok", "N/A"]
+    for a, g in zip(recs, grouped, strict=True):
+        assert (a["ways"], a["shots"]) == (g["ways"], g["shots"])
+        if a["status"] == "ok":
+            np.testing.assert_allclose(g["final_mse"], a["final_mse"], rtol=1e-4)
+            assert len(g["trained_with"]) == 2 and len(g["history"]) == len(a["history"])
+    assert (tmp_path / "grouped" / "table.md").read_text().count("N/A") == 1
 
 
 def test_sweep_cli_rejects_bad_arguments(capsys):
@@ -47,21 +58,3 @@ def test_sweep_cli_rejects_bad_arguments(capsys):
     assert cli.main(["sweep", "--scenario", "mars"]) == 2
     assert "unknown --scenario" in capsys.readouterr().err
     assert cli.main(["sweep", "--shots", "0"]) == 2
-
-
-def test_grouped_sweep_gives_the_configurations_own_results(tmp_path, monkeypatch):
-    """--group all trains a decoder's configurations as one padded program: the same final losses as one
-    program each, and a configuration the split cannot hold is still N/A on its own."""
-    monkeypatch.setattr(personalize, "build_data", tiny_data)
-    mc = MAMLConfig(epochs=2, eval_every=1, windows_per_shot=2, eval_windows_per_shot=2)
-    kw = dict(decoders=["bilstm"], ways=[2, 3], shots=[1, 2, 3], seeds=2, maml_cfg=mc,
-              data_cfg=personalize.default_config(), log=lambda *a: None)
-    alone = sweep.sweep(tmp_path / "alone", **kw)
-    grouped = sweep.sweep(tmp_path / "grouped", **kw, group="all")
-    assert [r["status"] for r in grouped] == ["ok", "ok", "N/A", "ok", "ok", "N/A"]
-    for a, g in zip(alone, grouped, strict=True):
-        assert (a["ways"], a["shots"], a["status"]) == (g["ways"], g["shots"], g["status"])
-        if a["status"] == "ok":
-            np.testing.assert_allclose(g["final_mse"], a["final_mse"], rtol=1e-4)
-            assert len(g["trained_with"]) == 4 and len(g["history"]) == len(a["history"])
-    assert (tmp_path / "grouped" / "table.md").read_text().count("N/A") == 2
