@@ -54,6 +54,7 @@ METRICS = (("rms_emg_mv", "RMS EMG (mV)"), ("rms_human_torque_nm", "RMS human to
 
 SIM_AUX = {"aux_width": 9, "aux_gyro": tuple(range(9))}  # the simulated rig's AUX port: 9 gyroscope channels
 
+
 @dataclasses.dataclass(frozen=True)
 class OnlineJob:
     small_data: bool = False  # meta-train on the quick simulated dataset (tests)

@@ -29,7 +29,7 @@ from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.maml_grid import GridMAML
 from learners.meta_train import make_evaluator, make_grid_evaluator, train
 from learners.networks.decoders import make_decoder
-from tasks.taskset import stats
+from tasks.taskset import check_episode, stats
 
 SHORT = {"attention_cnn_lstm": "attention", "parallel_cnn_lstm": "ibpa"}
 
@@ -137,9 +137,7 @@ def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLCo
             runnable = []
             for d, n, k in members:  # a configuration the split cannot hold is N/A before the group runs
                 try:
-                    m = make_maml(dataclasses.replace(maml_cfg, n_way=n, k_shot=k), lambda p, x: x)
-                    jax.eval_shape(lambda kk, m=m: m.episode(ts, split["train_tasks"], split["train_shots"], kk),
-                                   key)
+                    check_episode(n, k, len(split["train_tasks"]), len(split["train_shots"]))
                     runnable.append((d, n, k))
                 except ValueError as e:
                     store(d, n, k, _na(e))

@@ -42,7 +42,6 @@ def make_evaluator(maml: MAML, ts, pools, norm, key, targets_in_rad: bool = True
                            f(params, pools["test_tasks"], pools["test_shots"], norm, ts).items()}
 
 
-
 def make_grid_evaluator(grid, ts, pools, norm, key, targets_in_rad: bool = True) -> Callable:
     """`make_evaluator` for a `learners.maml_grid.GridMAML`: params (S, C, ...) -> dict of per-seed lists of
     per-configuration values (S × C), each configuration evaluated with its own K (one program per K)."""
@@ -55,6 +54,7 @@ def make_grid_evaluator(grid, ts, pools, norm, key, targets_in_rad: bool = True)
         return {k: [list(v) for v in zip(*(r[k] for r in rs), strict=True)] for k in rs[0]}
 
     return evaluate
+
 
 def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: int,
           evaluate: Callable | None = None, checkpointer: Checkpointer | None = None,

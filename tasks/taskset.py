@@ -119,6 +119,14 @@ def sample_windows(ts: TaskSet, key, task, shots, m: int):
     return x.reshape((-1,) + x.shape[2:]), y.reshape((-1,) + y.shape[2:])
 
 
+def check_episode(n_way: int, k_shot: int, n_tasks: int, n_shots: int) -> None:
+    """ValueError unless pools of n_tasks tasks and n_shots shots hold an N-way K-shot episode with a query."""
+    if k_shot >= n_shots:
+        raise ValueError(f"k_shot={k_shot} leaves no query shot out of {n_shots}")
+    if n_way > n_tasks:
+        raise ValueError(f"n_way={n_way} exceeds the {n_tasks} tasks in the pool")
+
+
 def sample_episode(key, ts: TaskSet, task_pool, n_way: int, k_shot: int, windows_per_shot: int,
                    shot_pool=None) -> Episode:
     """N-way K-shot episode: N tasks from `task_pool`, K support shots each, the rest of `shot_pool` as query.
@@ -127,10 +135,7 @@ def sample_episode(key, ts: TaskSet, task_pool, n_way: int, k_shot: int, windows
     """
     task_pool = jnp.asarray(task_pool)
     shot_pool = jnp.arange(ts.n_shots) if shot_pool is None else jnp.asarray(shot_pool)
-    if k_shot >= shot_pool.shape[0]:
-        raise ValueError(f"k_shot={k_shot} leaves no query shot out of {shot_pool.shape[0]}")
-    if n_way > task_pool.shape[0]:
-        raise ValueError(f"n_way={n_way} exceeds the {task_pool.shape[0]} tasks in the pool")
+    check_episode(n_way, k_shot, task_pool.shape[0], shot_pool.shape[0])
     k_task, k_rest = jax.random.split(key)
     tasks = jax.random.choice(k_task, task_pool, (n_way,), replace=False)
 
