@@ -4,7 +4,8 @@ Data: BCI Competition IV 2a from `--data DIR` (see `tasks.eeg.DATA_HELP`), or th
 generator (`tasks.eeg_synth`). Trials are band-passed and notched per window (`tasks.eeg_preprocess`);
 each fold is standardised with its own training trials. For every protocol × decoder × optimiser ×
 learning rate: training curves, best-on-validation parameters, test accuracy / macro F1 / Cohen's κ per
-fold, confusion matrix; McNemar's test between every pair of decoders on the same test trials.
+fold, confusion matrix; McNemar's test on the same test trials between every pair of decoders trained alike
+and every pair of optimiser/lr settings of one decoder.
 
 Writes to `out`: results.csv (one row per fold), results.md (mean ± SD over folds), mcnemar.md,
 summary.json, curves_<protocol>.png, confusion_<protocol>.png, and (with the demo) demo_path.png,
@@ -114,17 +115,27 @@ def results_table(rows: list[dict], source: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _label(decoder: str, opt: str, lr: float) -> str:
+    return f"{decoder} {opt} {lr:g}"
+
+
 def mcnemar_table(preds: dict, y_test: dict) -> tuple[str, list[dict]]:
-    """Every pair of decoders with the same protocol, optimiser and lr, on the pooled test trials."""
-    out, lines = [], ["| protocol | optimiser | lr | A | B | A right, B wrong | A wrong, B right | p (exact) |",
-                      "|---|---|---|---|---|---|---|---|"]
-    groups = sorted({(p, o, lr) for p, _, o, lr in preds})
-    for p, o, lr in groups:
-        names = [d for (pp, d, oo, ll) in preds if (pp, oo, ll) == (p, o, lr)]
-        for a, b in itertools.combinations(names, 2):
-            r = CM.mcnemar(y_test[p], preds[(p, a, o, lr)], preds[(p, b, o, lr)])
-            out.append({"protocol": p, "optimizer": o, "lr": lr, "a": a, "b": b, **r})
-            lines.append(f"| {p} | {o} | {lr:g} | {a} | {b} | {r['a_only']} | {r['b_only']} | {r['p']:.3g} |")
+    """McNemar's exact test on a protocol's pooled test trials between every pair of runs that differ in one
+    respect: two decoders trained the same way, or one decoder trained with two optimiser/lr settings.
+
+    preds: {(protocol, decoder, optimiser, lr): (n_test,) predicted classes}; y_test: {protocol: (n_test,)}.
+    """
+    out, lines = [], ["| protocol | A | B | A right, B wrong | A wrong, B right | p (exact) |",
+                      "|---|---|---|---|---|---|"]
+    for p in sorted({k[0] for k in preds}):
+        runs = sorted(k[1:] for k in preds if k[0] == p)
+        for a, b in itertools.combinations(runs, 2):
+            if a[0] != b[0] and a[1:] != b[1:]:  # differ in decoder *and* training: not one comparison
+                continue
+            r = CM.mcnemar(y_test[p], preds[(p, *a)], preds[(p, *b)])
+            out.append({"protocol": p, "a": dict(zip(("decoder", "optimizer", "lr"), a, strict=True)),
+                        "b": dict(zip(("decoder", "optimizer", "lr"), b, strict=True)), **r})
+            lines.append(f"| {p} | {_label(*a)} | {_label(*b)} | {r['a_only']} | {r['b_only']} | {r['p']:.3g} |")
     return "\n".join(lines) + "\n", out
 
 

@@ -470,10 +470,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Motor-imagery decoding on BCI Competition IV 2a (--data) or the embedded synthetic "
         "generator: EEGNetv4, ASTGCN and the study's CNN-LSTM, trained with Adam/RAdam under cosine annealing "
         "with best-on-validation parameters, evaluated within-subject (train T, test E) and leave-one-subject-out; "
-        "accuracy, macro F1, Cohen's kappa, confusion matrices, McNemar's test between decoders. Then the demo: "
-        "decoded windows become commands (left hand: turn left, right hand: turn right, feet: forward 0.5 m, "
-        "tongue: stop) sent as cmd_vel twists over loopback to the MJX diffdrive. Writes results.csv, "
-        "results.md, mcnemar.md, summary.json and plots to --out; a rerun resumes from its checkpoints.",
+        "accuracy, macro F1, Cohen's kappa, confusion matrices, McNemar's test between decoders and between "
+        "optimiser/lr settings. Then the demo: decoded windows become commands (left hand: turn left, right "
+        "hand: turn right, feet: forward 0.5 m, tongue: stop) sent as cmd_vel twists over loopback to the MJX "
+        "diffdrive. Writes results.csv, results.md, mcnemar.md, summary.json and plots to --out; a rerun "
+        "resumes from its checkpoints.",
     )
     b.add_argument("--data", help="folder with A01T.gdf … A09E.gdf (or the .npz port) and A0xE.mat labels; "
                    "default: the synthetic generator")

@@ -80,6 +80,24 @@ def test_metrics_known_values():
     assert CM.mcnemar(y, y, y)["p"] == 1.0
 
 
+def test_mcnemar_table_pairs_decoders_trained_alike_and_settings_of_one_decoder():
+    from exolab.bci import mcnemar_table
+
+    y = {"within": np.zeros(20, int)}
+    right, wrong = np.zeros(20, int), np.ones(20, int)
+    preds = {("within", "astgcn", "adam", 1e-3): right, ("within", "astgcn", "radam", 1e-3): wrong,
+             ("within", "eegnet", "adam", 1e-3): wrong, ("within", "eegnet", "radam", 1e-3): wrong}
+    md, rows = mcnemar_table(preds, y)
+    pairs = {(r["a"]["decoder"], r["a"]["optimizer"], r["b"]["decoder"], r["b"]["optimizer"]): r for r in rows}
+    # two decoders under each setting + two settings of each decoder; astgcn/adam vs eegnet/radam is no pair
+    assert set(pairs) == {("astgcn", "adam", "eegnet", "adam"), ("astgcn", "radam", "eegnet", "radam"),
+                          ("astgcn", "adam", "astgcn", "radam"), ("eegnet", "adam", "eegnet", "radam")}
+    r = pairs[("astgcn", "adam", "astgcn", "radam")]
+    assert (r["a_only"], r["b_only"]) == (20, 0) and r["p"] == pytest.approx(2 * 0.5**20)
+    assert pairs[("eegnet", "adam", "eegnet", "radam")]["p"] == 1.0
+    assert "| within | astgcn adam 0.001 | astgcn radam 0.001 | 20 | 0 |" in md
+
+
 @pytest.fixture(scope="module")
 def two_subjects():
     t = EEG.Trials.concat([EEG.trials(eeg_synth.recording(0, s, ss), EEG.WINDOW_MI_S, exclude_rejected=True)
