@@ -9,7 +9,8 @@
   the first 9 on the study's muscles) and, on a second port, the three IMUs' gyroscopes (9 channels, deg/s).
 The host process sees only the pty paths and TCP ports (`.ports`), as it would see real devices; its clock
 and the rig's are both CLOCK_MONOTONIC, so `.now()` is the rig's plant time. `finish()` waits for the end
-and returns what the plant did at 500 Hz (`Record`: the wearer's torque, which no real rig measures).
+and returns what the plant did at 500 Hz (`Record`: the wearer's torque, which no real rig measures); the rig's
+devices stay open until then, so a host tick that straddles `end_s` still reaches its boards.
 """
 
 from __future__ import annotations
@@ -162,9 +163,9 @@ def _main(conn, spec: RigSpec) -> None:
                    "emg": plant.emg_base.port, "aux": plant.aux_base.port})
         t0 = conn.recv()
         plant.run(t0)
-        rec = plant.record()
-        plant.close()
-        conn.send(rec)
+        conn.send(plant.record())
+        conn.poll(60.0)  # the devices stay plugged in until the host is done with them (`finish`): a host
+        plant.close()  # tick that began just before end_s must not find its board gone
     except Exception as e:  # the host must hear why the rig died, not wait forever
         conn.send(RuntimeError(f"the simulated rig failed: {type(e).__name__}: {e}"))
         raise
@@ -207,6 +208,7 @@ class RigProcess:
 
     def finish(self) -> Record:
         rec = self._receive(max(60.0, self.end_s - self.now() + 60.0))
+        self._conn.send("unplug")
         self._proc.join(10)
         return rec
 

@@ -26,9 +26,12 @@ class Plant:
         threading.Thread(target=self._run, daemon=True).start()
 
     def _run(self):
+        last = time.monotonic()
         while self.alive:
-            self.q = self.q + 10.0 * self.board.pressure * 0.002
             time.sleep(0.002)
+            now = time.monotonic()  # integrate over the time that passed: a loaded CPU oversleeps
+            self.q = self.q + 10.0 * self.board.pressure * (now - last)
+            last = now
 
 
 @pytest.fixture

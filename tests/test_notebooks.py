@@ -1,4 +1,5 @@
-"""Every notebook in notebooks/ executes top to bottom (they are kept small for CI)."""
+"""Every notebook in notebooks/ executes top to bottom (they are kept small for CI; the per-cell timeout only
+catches a hung kernel: a loaded 2-core machine runs the personalisation notebook's training cell in > 300 s)."""
 
 import pathlib
 
@@ -13,6 +14,6 @@ NOTEBOOKS = sorted((pathlib.Path(__file__).parents[1] / "notebooks").glob("*.ipy
 def test_notebook_executes(path):
     nb = nbformat.read(path, as_version=4)
     root = str(path.parents[1])  # run from the repository root so the packages import
-    NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": root}}).execute()
+    NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": root}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
