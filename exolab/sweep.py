@@ -169,14 +169,16 @@ def write_outputs(out: pathlib.Path, records: list[dict], decoders, ways, shots)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    lines = ["decoder,ways,shots,seeds,epochs,status,final_mse_mean,final_mse_sd,final_rmse_deg_mean,wall_s,reason"]
+    lines = ["decoder,ways,shots,seeds,epochs,status,final_mse_mean,final_mse_sd,final_rmse_deg_mean,wall_s,"
+             "trained_with,reason"]  # trained_with: the configurations of a grouped run, which share its wall_s
     for r in records:
         ok = r["status"] == "ok"
         m = np.asarray(r["final_mse"]) if ok else np.array([np.nan])
         deg = np.mean(r["final_rmse_deg"]) if ok and r.get("final_rmse_deg") is not None else np.nan
         reason = r.get("reason", "").replace(",", ";").replace("\n", " ")
         lines.append(f"{r['decoder']},{r['ways']},{r['shots']},{r['seeds']},{r['epochs']},{r['status']},"
-                     f"{m.mean():.5f},{m.std():.5f},{deg:.3f},{r.get('wall_s', float('nan')):.1f},{reason}")
+                     f"{m.mean():.5f},{m.std():.5f},{deg:.3f},{r.get('wall_s', float('nan')):.1f},"
+                     f"{';'.join(r.get('trained_with', []))},{reason}")
     atomic_write(out / "results.csv", ("\n".join(lines) + "\n").encode())
     by = {(r["decoder"], r["ways"], r["shots"]): r for r in records}
     head = "| decoder | N-way | " + " | ".join(f"{k}-shot" for k in shots) + " |"

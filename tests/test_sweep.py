@@ -50,6 +50,8 @@ def test_sweep_writes_table_marks_impossible_configs_and_skips_done(tmp_path, mo
             np.testing.assert_allclose(g["final_mse"], a["final_mse"], rtol=1e-4)
             assert len(g["trained_with"]) == 2 and len(g["history"]) == len(a["history"])
     assert (tmp_path / "grouped" / "table.md").read_text().count("N/A") == 1
+    row = (tmp_path / "grouped" / "results.csv").read_text().splitlines()[1].split(",")
+    assert row[10] == "bilstm_2way_1shot;bilstm_2way_2shot" and csv[1].split(",")[10] == ""  # shared wall_s
 
 
 def test_sweep_cli_rejects_bad_arguments(capsys):
