@@ -24,7 +24,7 @@ import optax
 from exolab.sweep import SHORT
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.maml_grid import GridMAML
-from learners.networks.decoders import DECODERS, make_decoder
+from learners.networks.decoders import DECODERS, RECURRENT, default_unroll, make_decoder
 from tasks import myo
 from tasks.taskset import normalise, sample_episode, stats
 
@@ -38,9 +38,6 @@ def _time(f, *args, repeats: int):
         out = f(*args)
     jax.block_until_ready(out)
     return compile_s, (time.perf_counter() - t) / repeats
-
-
-RECURRENT = ("bilstm", "cnn_bilstm", "parallel_cnn_lstm")  # decoders with an `unroll` hyper-parameter
 
 
 def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, unroll: int | None = None, shapes=None):
@@ -184,7 +181,8 @@ def main() -> None:
     p.add_argument("--decoders", default=",".join(DECODERS), help="decoders timed by --table1")
     p.add_argument("--compile-workers", type=int, default=8, help="threads compiling --table1 configurations")
     p.add_argument("--skip-base", action="store_true", help="only the --table1 timings")
-    p.add_argument("--unroll", default="1", help="comma-separated LSTM scan unroll factors timed by --table1")
+    p.add_argument("--unroll", default=None, help="comma-separated LSTM scan unroll factors timed by --table1 "
+                   "(default: this backend's default_unroll())")
     p.add_argument("--shots", default="1,2,3,4", help="K values timed by --table1")
     p.add_argument("--ways", default="5,8,10", help="N values timed by --table1")
     p.add_argument("--grid", action="store_true",
@@ -208,8 +206,9 @@ def main() -> None:
               f"{a.seeds * e_l / e_s:.1f} (per seed) |", flush=True)
     if a.table1:
         alias = {short: name for name, short in SHORT.items()}  # the sweep's names work here too
+        unrolls = tuple(int(u) for u in a.unroll.split(",")) if a.unroll else (default_unroll(),)
         table1(ts, [alias.get(d, d) for d in a.decoders.split(",")], a.windows, a.seeds, a.repeats, a.compile_workers,
-               tuple(int(u) for u in a.unroll.split(",")), tuple(int(k) for k in a.shots.split(",")),
+               unrolls, tuple(int(k) for k in a.shots.split(",")),
                tuple(int(n) for n in a.ways.split(",")), a.grid)
 
 if __name__ == "__main__":

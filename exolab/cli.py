@@ -492,7 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--fold-mode", choices=("vmap", "loop"), help="train the folds as one vmapped program or one "
                    "after another (default: vmap on an accelerator, loop on CPU)")
     b.add_argument("--epoch-mode", choices=("scan", "host"), help="an epoch's minibatches as one jitted scan or one "
-                   "call each (default: scan on an accelerator, host on CPU; same result)")
+                   "call each (default: scan for cnn_lstm on an accelerator, else host; same result)")
     b.add_argument("--keep-rejected", action="store_true", help="keep the trials the experts marked as artefacts")
     b.add_argument("--no-demo", action="store_true", help="skip the EEG-driven robot demo")
     b.add_argument("--seed", type=int, default=0, help="PRNG seed and synthetic-data seed (default: %(default)s)")

@@ -1,7 +1,8 @@
 """Train a motor-imagery decoder on every fold of a protocol: folds `vmap`ped on an accelerator (one
 program for all folds), one after another on CPU; on CPU one jitted call per minibatch (XLA:CPU runs
 convolutions inside a `lax.scan` ~6× slower than the same step called from the host, measured here), on an
-accelerator an epoch's minibatches as one `lax.scan` (`epoch_mode`); best-on-validation parameters kept.
+accelerator the CNN-LSTM's epoch as one `lax.scan` (`epoch_mode`, see `epoch_mode_default`); best-on-validation
+parameters kept.
 
 `fit(decoder_name, x, y, stacked, config, key)` — x (N, C, W) filtered trials (µV), y (N,) classes,
 `stacked` from `tasks.eeg_splits.stack` — standardises each fold with its own training trials' per-channel
@@ -194,10 +195,11 @@ def fold_mode_default() -> str:
     return "loop" if jax.default_backend() == "cpu" else "vmap"
 
 
-def epoch_mode_default() -> str:
-    """'host' on CPU (see the module docstring), 'scan' on accelerators, where a 300-epoch run of few small
-    minibatches is expected to be bound by their dispatch (not yet timed there: benchmarks/eeg_train_speed.py)."""
-    return "host" if jax.default_backend() == "cpu" else "scan"
+def epoch_mode_default(name: str) -> str:
+    """'scan' for the CNN-LSTM on an accelerator, 'host' otherwise. `benchmarks/eeg_train_speed.py --subjects 9`
+    on one H200 (results/eeg_train_speed_h200): CNN-LSTM 1.33 s/epoch scanned vs 1.50 s from the host; EEGNet
+    2.05 vs 1.85 s and 24 s more compiling; ASTGCN not timed there. On CPU: see the module docstring."""
+    return "scan" if jax.default_backend() != "cpu" and name == "cnn_lstm" else "host"
 
 
 def fit(name: str, x, y, stacked: dict, config: TrainConfig, key, n_classes: int = 4, fold_mode: str | None = None,
@@ -206,7 +208,7 @@ def fit(name: str, x, y, stacked: dict, config: TrainConfig, key, n_classes: int
     """Train `name` on every fold of `stacked`; fold_mode 'vmap' (all folds as one program) or 'loop';
     epoch_mode 'host' (one jitted call per minibatch) or 'scan' (one per epoch). Both give the same result."""
     fold_mode = fold_mode or fold_mode_default()
-    epoch_mode = epoch_mode or epoch_mode_default()
+    epoch_mode = epoch_mode or epoch_mode_default(name)
     if fold_mode not in ("vmap", "loop"):
         raise ValueError(f"fold_mode must be 'vmap' or 'loop', got {fold_mode!r}")
     if epoch_mode not in ("host", "scan"):

@@ -107,3 +107,17 @@ def test_unrolled_lstm_is_the_same_function(name):
     np.testing.assert_allclose(l16, l1, rtol=1e-5)
     for a, b in zip(jax.tree.leaves(g16), jax.tree.leaves(g1), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+
+
+def test_recurrent_decoders_take_the_backend_default_unroll(monkeypatch):
+    """No `unroll` given: 1 on the CPU (hparams untouched), 8 where the backend is a GPU; an explicit one wins."""
+    from learners.networks import decoders
+
+    assert make_decoder("bilstm", T, D).module.unroll == 1 and "unroll" not in make_decoder("bilstm", T, D).hparams
+    monkeypatch.setattr(decoders.jax, "default_backend", lambda: "gpu")
+    assert decoders.default_unroll() == 8
+    for name in decoders.RECURRENT:
+        dec = make_decoder(name, T, D)
+        assert dec.module.unroll == 8 and dec.describe()["unroll"] == 8
+    assert make_decoder("bilstm", T, D, unroll=2).module.unroll == 2
+    assert "unroll" not in make_decoder("attention_cnn_lstm", T, D).hparams

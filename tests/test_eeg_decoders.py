@@ -125,7 +125,7 @@ def test_training_learns_and_keeps_best(two_subjects, tmp_path):
 
 
 def test_scanned_epoch_equals_the_host_loop(two_subjects):
-    """epoch_mode 'scan' (one jitted lax.scan per epoch, the accelerator default) trains what the
+    """epoch_mode 'scan' (one jitted lax.scan per epoch, the CNN-LSTM's accelerator default) trains what the
     per-minibatch host loop trains: same curves and parameters up to float rounding (folds vmapped). (Not
     EEGNet: its first batch-norm bias gets a gradient of pure rounding noise — the next batch norm removes any
     shift — which Adam scales to full steps, so that one leaf differs between any two programs.)"""
@@ -144,6 +144,12 @@ def test_scanned_epoch_equals_the_host_loop(two_subjects):
     assert diff < 1e-4, diff  # a single Adam step moves parameters by ~1e-3
     with pytest.raises(ValueError, match="epoch_mode"):
         ET.fit("eegnet", x, t.y, st, cfg, jax.random.PRNGKey(1), epoch_mode="jit", progress=False)
+
+
+def test_epoch_mode_default_scans_only_the_cnn_lstm_on_an_accelerator(monkeypatch):
+    assert {ET.epoch_mode_default(n) for n in ("eegnet", "astgcn", "cnn_lstm")} == {"host"}  # this CPU
+    monkeypatch.setattr(ET.jax, "default_backend", lambda: "gpu")
+    assert [ET.epoch_mode_default(n) for n in ("eegnet", "astgcn", "cnn_lstm")] == ["host", "host", "scan"]
 
 
 def test_bad_config_errors():

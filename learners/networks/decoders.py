@@ -147,10 +147,27 @@ class Decoder:
         return {"name": self.name, "horizon": self.horizon, "out_dim": self.out_dim, **self.hparams}
 
 
+RECURRENT = ("bilstm", "cnn_bilstm", "parallel_cnn_lstm")  # decoders with an `unroll` hyper-parameter
+
+
+def default_unroll() -> int:
+    """The recurrent decoders' `unroll` when none is given: 8 on a GPU, 1 elsewhere.
+
+    Measured with `benchmarks/maml_speed.py --full --table1 --decoders bilstm --unroll 1,8` (README, MAML
+    speed): on one H200 unroll 8 made a BiLSTM MAML epoch 1.4–1.8× faster (~1.7× longer compile); on the
+    2-core CPU it was slower.
+    """
+    return 8 if jax.default_backend() in ("gpu", "cuda", "rocm") else 1
+
+
 def make_decoder(name: str, horizon: int, out_dim: int, **hparams) -> Decoder:
-    """Build decoder `name` (one of DECODERS) predicting `horizon` future samples of `out_dim` values."""
+    """Build decoder `name` (one of DECODERS) predicting `horizon` future samples of `out_dim` values.
+
+    A recurrent decoder given no `unroll` gets `default_unroll()` (recorded in its hparams when not 1)."""
     if name not in _MODULES:
         raise ValueError(f"unknown decoder {name!r}; choose one of {', '.join(DECODERS)}")
+    if name in RECURRENT and "unroll" not in hparams and default_unroll() != 1:
+        hparams["unroll"] = default_unroll()
     return Decoder(name, horizon, out_dim, dict(hparams), _MODULES[name](horizon=horizon, out_dim=out_dim, **hparams))
 
 
