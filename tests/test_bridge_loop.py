@@ -61,7 +61,18 @@ def test_loop_tracks_a_reference_and_logs_every_tick(rig):
     records = log.read(path)
     assert len(records) == loop.ticks > 50
     assert all(np.all(np.abs(r["cmd"]) <= 40.0) for r in records)
-    assert records[0]["safety"] == "non-finite command or sensor value"  # no encoder reading yet → safe
+    no_reading = [r for r in records if not np.all(np.isfinite(np.asarray(r["q"], float)))]  # any before the first
+    assert all(r["safety"] == "non-finite command or sensor value" and not np.any(r["cmd"]) for r in no_reading)
+
+
+def test_before_any_encoder_reading_the_loop_commands_zero(rig):
+    act, enc, plant, (a, e), lg, path = rig
+    enc.stall()
+    time.sleep(0.05)
+    while e.receive():  # drain what the encoder sent before it stalled
+        time.sleep(0.01)
+    r = ControlLoop(a, e, lg, reference_deg=np.array([30.0, 20.0, 60.0])).step()
+    assert r["safety"] == "non-finite command or sensor value" and not np.any(r["cmd"])
 
 
 def test_stalled_encoders_command_zero_pressure(rig):
