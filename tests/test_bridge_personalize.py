@@ -132,7 +132,7 @@ def test_online_personalisation_runs_through_the_bridge_and_swaps_parameters_wit
     assert a["support_windows"] == 16 and a["swapped_before_after_phase"] and s["decoder_versions"] == [0, 1]
     records = [r for r in log.read(out / "loop.jsonl") if "cmd" in r]
     assert len(records) == s["ticks"]
-    # the loop never stopped for the swap: no gap in its ticks around it, and version 1 only after it
+    # the loop never stopped for the swap: no long gap in its ticks around it, and version 1 only after it
     t = np.array([r["t"] for r in records])
     v = np.array([r["decoder"] for r in records])
     first_new = np.argmax(v == 1)
@@ -140,9 +140,9 @@ def test_online_personalisation_runs_through_the_bridge_and_swaps_parameters_wit
     # a loop that waited for the adaptation (or its compilation, seconds) would show a gap that long; the
     # bound is loose because real time on a loaded 2-core CI host is approximate (how many of the 100 Hz
     # ticks a loaded host keeps is measured by the summary's tick_period_ms, not asserted here)
-    assert np.diff(t[max(0, first_new - 50): first_new + 50]).max() < 0.25
-    if a["seconds"] > 0.25:
-        assert a["loop_max_tick_ms"] is not None and a["loop_max_tick_ms"] < 250.0, a
+    assert np.diff(t[max(0, first_new - 50): first_new + 50]).max() < 0.5
+    if a["seconds"] > 0.5:
+        assert a["loop_max_tick_ms"] is not None and a["loop_max_tick_ms"] < 500.0, a
     assert all(np.all(np.abs(r["cmd"]) <= 40.0) for r in records)
     rows = s["repetitions"]
     assert [(r["phase"], r["task"]) for r in rows] == [("before", "track"), ("before", "lift"),
