@@ -95,17 +95,17 @@ def test_teacher_forcing_feeds_true_positions_and_controller_takes_the_last():
 @pytest.mark.parametrize("name", ["bilstm", "cnn_bilstm", "parallel_cnn_lstm"])
 def test_unrolled_lstm_is_the_same_function(name):
     """`unroll` only regroups the recurrent scan: same parameters, same outputs and gradients (W = 40 is not
-    a multiple of 16, so the remainder steps are covered too)."""
+    a multiple of 3, so the remainder steps are covered too; 3 keeps the unrolled program quick to compile)."""
     x, y = _sine_task(jax.random.PRNGKey(3), 2)
     outs = []
-    for unroll in (1, 16):
+    for unroll in (1, 3):
         dec = make_decoder(name, horizon=T, out_dim=D, unroll=unroll)
         params = make_decoder(name, horizon=T, out_dim=D).init(jax.random.PRNGKey(0), x[0])
         loss = lambda p, dec=dec: jnp.mean((jax.vmap(lambda w: dec.apply(p, w))(x) - y) ** 2)  # noqa: E731
         outs.append(jax.jit(jax.value_and_grad(loss))(params))
-    (l1, g1), (l16, g16) = outs
-    np.testing.assert_allclose(l16, l1, rtol=1e-5)
-    for a, b in zip(jax.tree.leaves(g16), jax.tree.leaves(g1), strict=True):
+    (l1, g1), (l3, g3) = outs
+    np.testing.assert_allclose(l3, l1, rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(g3), jax.tree.leaves(g1), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
 
 
