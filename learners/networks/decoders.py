@@ -157,7 +157,7 @@ def default_unroll() -> int:
     speed): on one H200 unroll 8 made a BiLSTM MAML epoch 1.4–1.8× faster (~1.7× longer compile); on the
     2-core CPU it was slower.
     """
-    return 8 if jax.default_backend() in ("gpu", "cuda", "rocm") else 1
+    return 8 if jax.default_backend() == "gpu" else 1  # "gpu" for CUDA and ROCm alike
 
 
 def make_decoder(name: str, horizon: int, out_dim: int, **hparams) -> Decoder:
@@ -166,8 +166,8 @@ def make_decoder(name: str, horizon: int, out_dim: int, **hparams) -> Decoder:
     A recurrent decoder given no `unroll` gets `default_unroll()` (recorded in its hparams when not 1)."""
     if name not in _MODULES:
         raise ValueError(f"unknown decoder {name!r}; choose one of {', '.join(DECODERS)}")
-    if name in RECURRENT and "unroll" not in hparams and default_unroll() != 1:
-        hparams["unroll"] = default_unroll()
+    if name in RECURRENT and "unroll" not in hparams and (unroll := default_unroll()) != 1:
+        hparams["unroll"] = unroll
     return Decoder(name, horizon, out_dim, dict(hparams), _MODULES[name](horizon=horizon, out_dim=out_dim, **hparams))
 
 
