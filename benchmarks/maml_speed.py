@@ -24,7 +24,7 @@ import optax
 from exolab.sweep import SHORT
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.maml_grid import GridMAML
-from learners.networks.decoders import DECODERS, RECURRENT, default_unroll, make_decoder
+from learners.networks.decoders import DECODERS, LSTM_IMPLS, RECURRENT, default_unroll, make_decoder
 from tasks import myo
 from tasks.taskset import normalise, sample_episode, stats
 
@@ -40,10 +40,10 @@ def _time(f, *args, repeats: int):
     return compile_s, (time.perf_counter() - t) / repeats
 
 
-def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, unroll: int | None = None, shapes=None):
-    """(jitted epoch over `seeds` restarts, its arguments); `unroll` for the recurrent decoders' scans;
-    `shapes` ((n_way, k_shot), ...): those configurations as one GridMAML program instead of cfg's."""
-    hp = {"unroll": unroll} if unroll is not None and decoder in RECURRENT else {}
+def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int, str] | None = None, shapes=None):
+    """(jitted epoch over `seeds` restarts, its arguments); `variant` (unroll, lstm) for the recurrent decoders'
+    scans; `shapes` ((n_way, k_shot), ...): those configurations as one GridMAML program instead of cfg's."""
+    hp = dict(zip(("unroll", "lstm"), variant, strict=True)) if variant is not None and decoder in RECURRENT else {}
     dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1], **hp)
     maml = make_maml(cfg, decoder_predict(dec))
     maml = maml if shapes is None else GridMAML(maml, tuple(shapes))
@@ -60,9 +60,9 @@ def vmapped_epoch_s(ts, decoder, cfg: MAMLConfig, seeds: int, repeats: int):
     return _time(lambda *a: step(*a)[0], *args, repeats=repeats)
 
 
-def _compile(ts, decoder, cfg: MAMLConfig, seeds: int, unroll: int | None, shapes=None):
+def _compile(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int, str] | None, shapes=None):
     """(ahead-of-time compiled epoch, its arguments, compile seconds); runs in a worker thread."""
-    step, args = _vmapped_epoch(ts, decoder, cfg, seeds, unroll, shapes)
+    step, args = _vmapped_epoch(ts, decoder, cfg, seeds, variant, shapes)
     t = time.perf_counter()
     compiled = step.lower(*args).compile()
     return compiled, args, time.perf_counter() - t
@@ -70,29 +70,31 @@ def _compile(ts, decoder, cfg: MAMLConfig, seeds: int, unroll: int | None, shape
 
 def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, workers: int,
            unrolls: tuple[int, ...] = (1,), shots: tuple[int, ...] = (1, 2, 3, 4),
-           ways: tuple[int, ...] = (5, 8, 10), grid: bool = False) -> None:
+           ways: tuple[int, ...] = (5, 8, 10), grid: bool = False, lstms: tuple[str, ...] = ("fused",)) -> None:
     """Print each Table I configuration's compile and epoch time and the sweep's projected wall time.
 
     Configurations compile concurrently in `workers` threads (XLA compiles outside the GIL), then each
     compiled epoch is timed alone on the device. Projection = compile wall time + Σ 4000 × epoch time, per
-    recurrent `unroll` (the same functions; the attention decoder has no recurrent scan and runs once).
+    recurrent variant, (unroll, lstm) in `unrolls` × `lstms` (the same functions; the attention decoder has no
+    recurrent scan and runs once).
     With `grid`, also each decoder's configurations as one GridMAML program (`exolab sweep --group all`):
     its epoch time against the sum of the configurations' own.
     """
-    grid = [(d, u, n, k) for d in decoders for u in (unrolls if d in RECURRENT else unrolls[:1])
-            for n in ways for k in shots]
+    variants = [(u, m) for u in unrolls for m in lstms]
+    configs = [(d, u, n, k) for d in decoders for u in (variants if d in RECURRENT else variants[:1])
+               for n in ways for k in shots]
     t = time.perf_counter()
     with ThreadPoolExecutor(max_workers=workers) as pool:
         futures = [pool.submit(_compile, ts, d, MAMLConfig(n_way=n, k_shot=k, windows_per_shot=windows), seeds, u)
-                   for d, u, n, k in grid]
+                   for d, u, n, k in configs]
         wait(futures)
     compile_wall = time.perf_counter() - t
-    print(f"\ncompiled {len(grid)} configurations in {compile_wall:.0f} s wall ({workers} threads)\n\n"
-          f"| decoder | unroll | N | K | compile s (concurrent) | epoch ms ({seeds} seeds) | 4000 epochs s |\n"
+    print(f"\ncompiled {len(configs)} configurations in {compile_wall:.0f} s wall ({workers} threads)\n\n"
+          f"| decoder | unroll, lstm | N | K | compile s (concurrent) | epoch ms ({seeds} seeds) | 4000 epochs s |\n"
           "|---|---|---|---|---|---|---|", flush=True)
-    run_s = {u: 0.0 for u in unrolls}
-    single: dict = {}  # (decoder, unroll) -> [((n, k), epoch s)] of the configurations that ran
-    for (d, u, n, k), fut in zip(grid, futures, strict=True):
+    run_s = {u: 0.0 for u in variants}
+    single: dict = {}  # (decoder, (unroll, lstm)) -> [((n, k), epoch s)] of the configurations that ran
+    for (d, u, n, k), fut in zip(configs, futures, strict=True):
         try:
             compiled, args, c = fut.result()
             jax.block_until_ready(compiled(*args)[0])
@@ -102,17 +104,18 @@ def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, work
             jax.block_until_ready(out)
             e = (time.perf_counter() - t) / repeats
         except (jax.errors.JaxRuntimeError, ValueError) as err:
-            print(f"| {d} | {u} | {n} | {k} | N/A | N/A | {str(err).splitlines()[0]} |", flush=True)
+            print(f"| {d} | {_label(d, u)} | {n} | {k} | N/A | N/A | {str(err).splitlines()[0]} |", flush=True)
             continue
-        for v in unrolls if d not in RECURRENT else (u,):
+        for v in variants if d not in RECURRENT else (u,):
             run_s[v] += 4000 * e
         single[(d, u)] = single.get((d, u), []) + [((n, k), e)]
-        print(f"| {d} | {u if d in RECURRENT else '—'} | {n} | {k} | {c:.1f} | {e * 1e3:.1f} | {4000 * e:.0f} |",
+        print(f"| {d} | {_label(d, u)} | {n} | {k} | {c:.1f} | {e * 1e3:.1f} | {4000 * e:.0f} |",
               flush=True)
     n_cfg = len(decoders) * len(ways) * len(shots)
-    for u in unrolls:
-        print(f"\nprojected sweep time of these {n_cfg} configurations × 4000 epochs × {seeds} seeds, unroll {u}: "
-              f"{run_s[u] / 3600:.2f} h running (+ {compile_wall:.0f} s compiling all {len(grid)} programs)",
+    for u in variants:
+        print(f"\nprojected sweep time of these {n_cfg} configurations × 4000 epochs × {seeds} seeds, "
+              f"recurrent decoders at unroll {u[0]}, lstm {u[1]}: "
+              f"{run_s[u] / 3600:.2f} h running (+ {compile_wall:.0f} s compiling all {len(configs)} programs)",
               flush=True)
     if grid:
         _grid_table(ts, single, windows, seeds, repeats)
@@ -120,7 +123,7 @@ def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, work
 
 def _grid_table(ts, single: dict, windows: int, seeds: int, repeats: int) -> None:
     """Each decoder's configurations as one GridMAML program: epoch time vs the sum of their own epochs."""
-    print(f"\n| decoder | unroll | configurations | compile s | grid epoch ms ({seeds} seeds) | Σ own epochs ms "
+    print(f"\n| decoder | unroll, lstm | configurations | compile s | grid epoch ms ({seeds} seeds) | Σ own epochs ms "
           "| speed-up | 4000 epochs s |\n|---|---|---|---|---|---|---|---|", flush=True)
     total = {}
     with ThreadPoolExecutor(max_workers=max(1, len(single))) as pool:  # compile concurrently, time alone
@@ -134,14 +137,19 @@ def _grid_table(ts, single: dict, windows: int, seeds: int, repeats: int) -> Non
             compiled, args, c = futures[(d, u)].result()
             _, e = _time(lambda *a, f=compiled: f(*a)[0], *args, repeats=repeats)
         except (jax.errors.JaxRuntimeError, ValueError) as err:
-            print(f"| {d} | {u} | {len(shapes)} | N/A | N/A | {own * 1e3:.1f} | N/A | {str(err).splitlines()[0]} |")
+            print(f"| {d} | {_label(d, u)} | {len(shapes)} | N/A | N/A | {own * 1e3:.1f} | N/A | "
+                  f"{str(err).splitlines()[0]} |")
             continue
         total[u] = total.get(u, 0.0) + 4000 * e
-        print(f"| {d} | {u if d in RECURRENT else '—'} | {len(shapes)} | {c:.1f} | {e * 1e3:.1f} | {own * 1e3:.1f} | "
+        print(f"| {d} | {_label(d, u)} | {len(shapes)} | {c:.1f} | {e * 1e3:.1f} | {own * 1e3:.1f} | "
               f"{own / e:.2f}× | {4000 * e:.0f} |", flush=True)
     for u, t in total.items():
-        print(f"\nprojected sweep time with one grid program per decoder, unroll {u}: {t / 3600:.2f} h running",
-              flush=True)
+        print(f"\nprojected sweep time with one grid program per decoder, unroll {u[0]}, lstm {u[1]}: "
+              f"{t / 3600:.2f} h running", flush=True)
+
+
+def _label(decoder: str, variant: tuple[int, str]) -> str:
+    return f"{variant[0]}, {variant[1]}" if decoder in RECURRENT else "—"
 
 
 def loop_epoch_s(ts, decoder, cfg: MAMLConfig, repeats: int):
@@ -183,6 +191,8 @@ def main() -> None:
     p.add_argument("--skip-base", action="store_true", help="only the --table1 timings")
     p.add_argument("--unroll", default=None, help="comma-separated LSTM scan unroll factors timed by --table1 "
                    "(default: this backend's default_unroll())")
+    p.add_argument("--lstm", default="fused", help="comma-separated LSTM implementations timed by --table1 "
+                   f"({', '.join(LSTM_IMPLS)}: the same function, one scan for both directions or flax's two)")
     p.add_argument("--shots", default="1,2,3,4", help="K values timed by --table1")
     p.add_argument("--ways", default="5,8,10", help="N values timed by --table1")
     p.add_argument("--grid", action="store_true",
@@ -209,7 +219,7 @@ def main() -> None:
         unrolls = tuple(int(u) for u in a.unroll.split(",")) if a.unroll else (default_unroll(),)
         table1(ts, [alias.get(d, d) for d in a.decoders.split(",")], a.windows, a.seeds, a.repeats, a.compile_workers,
                unrolls, tuple(int(k) for k in a.shots.split(",")),
-               tuple(int(n) for n in a.ways.split(",")), a.grid)
+               tuple(int(n) for n in a.ways.split(",")), a.grid, tuple(a.lstm.split(",")))
 
 if __name__ == "__main__":
     main()

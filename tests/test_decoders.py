@@ -69,6 +69,11 @@ def test_adam_fits_a_synthetic_task_well_below_the_mean(name):
     assert mse < 0.2 * baseline, f"{name}: test MSE {mse:.4f} vs predicting the mean {baseline:.4f}"
 
 
+def test_unknown_lstm_implementation_is_rejected():
+    with pytest.raises(ValueError, match="unknown lstm 'cudnn'.*fused, flax"):
+        make_decoder("bilstm", T, D, lstm="cudnn")
+
+
 def test_unknown_decoder_is_rejected():
     with pytest.raises(ValueError, match="choose one of"):
         make_decoder("transformer", 5, 3)
@@ -90,6 +95,25 @@ def test_teacher_forcing_feeds_true_positions_and_controller_takes_the_last():
     xs, ys = jnp.stack([x] * 2), jnp.stack([y] * 2)
     assert float(supervised_loss(dec, p, xs, ys, jax.random.PRNGKey(4), 1.0)) != pytest.approx(
         float(supervised_loss(dec, p, xs, ys, jax.random.PRNGKey(4), 0.0)))
+
+
+@pytest.mark.parametrize("name", ["bilstm", "parallel_cnn_lstm"])
+def test_fused_lstm_scan_matches_flax_rnn_modules(name):
+    """Both directions in one scan with the input projections hoisted out of it: flax's parameters (same tree,
+    same initial values), flax's outputs and gradients."""
+    x, y = _sine_task(jax.random.PRNGKey(5), 2)
+    dec, reference = make_decoder(name, horizon=T, out_dim=D), make_decoder(name, horizon=T, out_dim=D, lstm="flax")
+    params = dec.init(jax.random.PRNGKey(0), x[0])
+    ref_params = reference.init(jax.random.PRNGKey(0), x[0])
+    assert jax.tree.structure(params) == jax.tree.structure(ref_params)
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(ref_params), strict=True):
+        np.testing.assert_array_equal(a, b)
+    losses = [lambda p: jnp.mean((jax.vmap(lambda w: dec.apply(p, w))(x) - y) ** 2),
+              lambda p: jnp.mean((jax.vmap(lambda w: reference.apply(p, w))(x) - y) ** 2)]
+    (l_new, g_new), (l_ref, g_ref) = [jax.jit(jax.value_and_grad(f))(params) for f in losses]
+    np.testing.assert_allclose(l_new, l_ref, rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(g_new), jax.tree.leaves(g_ref), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
 
 
 @pytest.mark.parametrize("name", ["bilstm", "cnn_bilstm", "parallel_cnn_lstm"])

@@ -14,7 +14,8 @@ teacher forcing at a ratio that `teacher_forcing_schedule` decays.
   context ĉ_i = Σ_j α_ij a_j; an LSTM decoder whose input is [linear
   embedding of the previous output, ĉ_i] (teacher forcing with a ratio during
   training) emits T positions of dimension D.
-- `bilstm`: bidirectional LSTM over the window → dense T·D.
+- `bilstm`: bidirectional LSTM over the window → dense T·D (both directions run in one scan, the input
+  projections hoisted out of it; `lstm="flax"` is the same function with flax's two `nn.RNN` scans).
 - `cnn_bilstm`: the CNN encoder, then a bidirectional LSTM → dense T·D.
 - `parallel_cnn_lstm` ("IBPA"): a CNN branch and an LSTM branch in parallel,
   concatenated → dense T·D.
@@ -30,6 +31,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import optax
+from flax.linen.recurrent import DenseParams  # the parameter-only Dense that flax's LSTM cells use
 
 
 class CNNEncoder(nn.Module):
@@ -79,6 +81,45 @@ class AttentionCNNLSTM(nn.Module):
         return jnp.stack(outputs)
 
 
+class LSTMWeights(nn.Module):
+    """One LSTM's weights, named as flax's `OptimizedLSTMCell` names them (its checkpoints load, its init is kept).
+
+    Returns (w_x (C, 4H), w_h (H, 4H), b (4H,)), gates in the order i, f, g, o."""
+
+    hidden: int
+
+    @nn.compact
+    def __call__(self, in_dim: int):
+        w_x, w_h, b = [], [], []
+        for gate in "ifgo":
+            w_x.append(DenseParams(self.hidden, use_bias=False, name=f"i{gate}")(jnp.zeros(in_dim))[0])
+            kernel, bias = DenseParams(self.hidden, kernel_init=nn.initializers.orthogonal(), name=f"h{gate}")(
+                jnp.zeros(self.hidden)
+            )
+            w_h.append(kernel)
+            b.append(bias)
+        return jnp.concatenate(w_x, -1), jnp.concatenate(w_h, -1), jnp.concatenate(b)
+
+
+def lstm_final_states(x_proj, w_h, b, unroll: int = 1):
+    """Final hidden states (S, H) of S independent LSTMs run side by side in one scan.
+
+    x_proj (S, W, 4H) are the inputs already multiplied by each LSTM's input kernel (one matmul per sequence,
+    outside the loop); w_h (S, H, 4H), b (S, 4H). Running a BiLSTM's two directions as S = 2 halves the
+    sequential steps against two scans; the carry starts at zero, as flax's cells do."""
+    s, _, four_h = x_proj.shape
+    zeros = jnp.zeros((s, four_h // 4), x_proj.dtype)
+
+    def step(carry, xt):  # xt (S, 4H)
+        c, h = carry
+        i, f, g, o = jnp.split(xt + jnp.einsum("sh,shk->sk", h, w_h) + b, 4, axis=-1)
+        c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
+        return (c, jax.nn.sigmoid(o) * jnp.tanh(c)), None
+
+    (_, h), _ = jax.lax.scan(step, (zeros, zeros), jnp.swapaxes(x_proj, 0, 1), unroll=unroll)
+    return h
+
+
 class BiLSTM(nn.Module):
     horizon: int
     out_dim: int
@@ -86,16 +127,24 @@ class BiLSTM(nn.Module):
     use_cnn: bool = False
     features: int = 32
     unroll: int = 1  # LSTM steps per scan iteration (same function; fewer, larger steps for the compiler)
+    lstm: str = "fused"  # "fused": both directions in one scan; "flax": flax's nn.RNN, one scan each (same function)
 
     @nn.compact
     def __call__(self, x, targets=None, teacher_forcing=0.0, key=None):
         del targets, teacher_forcing, key
         if self.use_cnn:
             x = CNNEncoder(self.features)(x)
-        rnn = nn.Bidirectional(nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll),
-                               nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll))
-        h = rnn(x[None])[0]  # (W, 2H)
-        feat = jnp.concatenate([h[-1, : self.hidden], h[0, self.hidden :]])
+        if self.lstm == "flax":
+            rnn = nn.Bidirectional(nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll),
+                                   nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll))
+            h = rnn(x[None])[0]  # (W, 2H)
+            feat = jnp.concatenate([h[-1, : self.hidden], h[0, self.hidden :]])
+        else:
+            fwd = LSTMWeights(self.hidden, name="OptimizedLSTMCell_0")(x.shape[-1])
+            bwd = LSTMWeights(self.hidden, name="OptimizedLSTMCell_1")(x.shape[-1])
+            x_proj = jnp.stack([x @ fwd[0], x[::-1] @ bwd[0]])  # the backward LSTM reads the window reversed
+            feat = lstm_final_states(x_proj, jnp.stack([fwd[1], bwd[1]]), jnp.stack([fwd[2], bwd[2]]),
+                                     self.unroll).reshape(-1)
         return nn.Dense(self.horizon * self.out_dim)(feat).reshape(self.horizon, self.out_dim)
 
 
@@ -105,12 +154,17 @@ class ParallelCNNLSTM(nn.Module):
     hidden: int = 64
     features: int = 32
     unroll: int = 1
+    lstm: str = "fused"  # "fused": input projections hoisted out of the scan; "flax": flax's nn.RNN
 
     @nn.compact
     def __call__(self, x, targets=None, teacher_forcing=0.0, key=None):
         del targets, teacher_forcing, key
         cnn = CNNEncoder(self.features)(x).mean(axis=0)
-        lstm = nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll)(x[None])[0, -1]
+        if self.lstm == "flax":
+            lstm = nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll)(x[None])[0, -1]
+        else:
+            w_x, w_h, b = LSTMWeights(self.hidden, name="OptimizedLSTMCell_0")(x.shape[-1])
+            lstm = lstm_final_states((x @ w_x)[None], w_h[None], b[None], self.unroll)[0]
         feat = nn.relu(nn.Dense(self.hidden)(jnp.concatenate([cnn, lstm])))
         return nn.Dense(self.horizon * self.out_dim)(feat).reshape(self.horizon, self.out_dim)
 
@@ -147,7 +201,8 @@ class Decoder:
         return {"name": self.name, "horizon": self.horizon, "out_dim": self.out_dim, **self.hparams}
 
 
-RECURRENT = ("bilstm", "cnn_bilstm", "parallel_cnn_lstm")  # decoders with an `unroll` hyper-parameter
+RECURRENT = ("bilstm", "cnn_bilstm", "parallel_cnn_lstm")  # decoders with `unroll` and `lstm` hyper-parameters
+LSTM_IMPLS = ("fused", "flax")
 
 
 def default_unroll() -> int:
@@ -166,6 +221,8 @@ def make_decoder(name: str, horizon: int, out_dim: int, **hparams) -> Decoder:
     A recurrent decoder given no `unroll` gets `default_unroll()` (recorded in its hparams when not 1)."""
     if name not in _MODULES:
         raise ValueError(f"unknown decoder {name!r}; choose one of {', '.join(DECODERS)}")
+    if hparams.get("lstm", "fused") not in LSTM_IMPLS:
+        raise ValueError(f"unknown lstm {hparams['lstm']!r} for {name}; choose one of {', '.join(LSTM_IMPLS)}")
     if name in RECURRENT and "unroll" not in hparams and (unroll := default_unroll()) != 1:
         hparams["unroll"] = unroll
     return Decoder(name, horizon, out_dim, dict(hparams), _MODULES[name](horizon=horizon, out_dim=out_dim, **hparams))
