@@ -48,6 +48,7 @@ def test_gradient_matches_finite_differences(name):
         model = make_decoder(name, dropout=0.0, **({"lstm_dtype": jnp.float64} if name == "cnn_lstm" else {}))
         v = jax.tree.map(lambda a: a.astype(jnp.float64), model.init(jax.random.PRNGKey(1), x, train=False))
 
+        @jax.jit  # one program each for the loss and its gradient; op by op, ASTGCN took ~100 s on 2 cores
         def loss(p):
             lg = model.apply({**v, "params": p}, x, train=False)
             return -jnp.mean(jax.nn.log_softmax(lg)[jnp.arange(2), y])
@@ -57,7 +58,7 @@ def test_gradient_matches_finite_differences(name):
         keys = jax.random.split(jax.random.PRNGKey(2), len(leaves))
         d = jax.tree.unflatten(tree, [jax.random.normal(k, a.shape, jnp.float64) for a, k in zip(leaves, keys,
                                                                                                strict=True)])
-        g = jax.grad(loss)(p)
+        g = jax.jit(jax.grad(loss))(p)
         analytic = sum(float(jnp.vdot(a, b)) for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(d), strict=True))
         eps = 1e-6
         shift = lambda s: jax.tree.map(lambda a, b: a + s * eps * b, p, d)  # noqa: E731

@@ -66,6 +66,8 @@ def test_cli_rejects_unknown_decoder_and_bad_seeds(capsys):
     assert "--seeds" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # ~260 s on 2 cores (every program recompiles at NinaPro's shapes); tests/test_ninapro.py checks
+# the loader on the real files and the fixture above runs the same protocol in the default suite
 @pytest.mark.skipif(not ninapro.DEFAULT_DIR.is_dir(), reason=f"NinaPro DB1 files not found in {ninapro.DEFAULT_DIR}")
 def test_ninapro_protocol_runs_on_the_real_files(tmp_path):
     cfg = personalize.PersonalizeConfig(
