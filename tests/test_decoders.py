@@ -99,8 +99,8 @@ def test_teacher_forcing_feeds_true_positions_and_controller_takes_the_last():
 
 @pytest.mark.parametrize("name", ["bilstm", "parallel_cnn_lstm"])
 def test_fused_lstm_scan_matches_flax_rnn_modules(name):
-    """Both directions in one scan with the input projections hoisted out of it: flax's parameters (same tree,
-    same initial values), flax's outputs and gradients."""
+    """Both directions in one scan (the BiLSTM) and the final state only: flax's parameters (same tree, same
+    initial values), flax's outputs and gradients."""
     x, y = _sine_task(jax.random.PRNGKey(5), 2)
     dec, reference = make_decoder(name, horizon=T, out_dim=D), make_decoder(name, horizon=T, out_dim=D, lstm="flax")
     params = dec.init(jax.random.PRNGKey(0), x[0])

@@ -14,8 +14,8 @@ teacher forcing at a ratio that `teacher_forcing_schedule` decays.
   context ĉ_i = Σ_j α_ij a_j; an LSTM decoder whose input is [linear
   embedding of the previous output, ĉ_i] (teacher forcing with a ratio during
   training) emits T positions of dimension D.
-- `bilstm`: bidirectional LSTM over the window → dense T·D (both directions run in one scan, the input
-  projections hoisted out of it; `lstm="flax"` is the same function with flax's two `nn.RNN` scans).
+- `bilstm`: bidirectional LSTM over the window → dense T·D (both directions run in one scan;
+  `lstm="flax"` is the same function with flax's two `nn.RNN` scans).
 - `cnn_bilstm`: the CNN encoder, then a bidirectional LSTM → dense T·D.
 - `parallel_cnn_lstm` ("IBPA"): a CNN branch and an LSTM branch in parallel,
   concatenated → dense T·D.
@@ -101,23 +101,25 @@ class LSTMWeights(nn.Module):
         return jnp.concatenate(w_x, -1), jnp.concatenate(w_h, -1), jnp.concatenate(b)
 
 
-def lstm_final_states(x_proj, w_h, b, unroll: int = 1):
-    """Final hidden states (S, H) of S independent LSTMs run side by side in one scan.
+def lstm_final_states(xs, weights, unroll: int = 1) -> list:
+    """Final hidden states [(H,), ...] of independent LSTMs run side by side in one scan.
 
-    x_proj (S, W, 4H) are the inputs already multiplied by each LSTM's input kernel (one matmul per sequence,
-    outside the loop); w_h (S, H, 4H), b (S, 4H). Running a BiLSTM's two directions as S = 2 halves the
-    sequential steps against two scans; the carry starts at zero, as flax's cells do."""
-    s, _, four_h = x_proj.shape
-    zeros = jnp.zeros((s, four_h // 4), x_proj.dtype)
+    xs [(W, C), ...] are each LSTM's input sequence and weights [(w_x (C, 4H), w_h (H, 4H), b (4H,)), ...] its
+    `LSTMWeights`. A BiLSTM's two directions in one scan take half the sequential steps of two scans, each
+    step plain matrix products (no batched product over the directions, which XLA would transpose at every
+    step); the carry starts at zero, as flax's cells'."""
 
-    def step(carry, xt):  # xt (S, 4H)
-        c, h = carry
-        i, f, g, o = jnp.split(xt + jnp.einsum("sh,shk->sk", h, w_h) + b, 4, axis=-1)
-        c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
-        return (c, jax.nn.sigmoid(o) * jnp.tanh(c)), None
+    def step(carry, x_t):
+        new = []
+        for (c, h), x, (w_x, w_h, b) in zip(carry, x_t, weights, strict=True):
+            i, f, g, o = jnp.split(x @ w_x + h @ w_h + b, 4, axis=-1)
+            c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
+            new.append((c, jax.nn.sigmoid(o) * jnp.tanh(c)))
+        return tuple(new), None
 
-    (_, h), _ = jax.lax.scan(step, (zeros, zeros), jnp.swapaxes(x_proj, 0, 1), unroll=unroll)
-    return h
+    zeros = tuple((jnp.zeros(w[1].shape[0], x.dtype),) * 2 for x, w in zip(xs, weights, strict=True))
+    carry, _ = jax.lax.scan(step, zeros, tuple(xs), unroll=unroll)
+    return [h for _, h in carry]
 
 
 class BiLSTM(nn.Module):
@@ -142,9 +144,8 @@ class BiLSTM(nn.Module):
         else:
             fwd = LSTMWeights(self.hidden, name="OptimizedLSTMCell_0")(x.shape[-1])
             bwd = LSTMWeights(self.hidden, name="OptimizedLSTMCell_1")(x.shape[-1])
-            x_proj = jnp.stack([x @ fwd[0], x[::-1] @ bwd[0]])  # the backward LSTM reads the window reversed
-            feat = lstm_final_states(x_proj, jnp.stack([fwd[1], bwd[1]]), jnp.stack([fwd[2], bwd[2]]),
-                                     self.unroll).reshape(-1)
+            # the backward LSTM reads the window reversed
+            feat = jnp.concatenate(lstm_final_states([x, x[::-1]], [fwd, bwd], self.unroll))
         return nn.Dense(self.horizon * self.out_dim)(feat).reshape(self.horizon, self.out_dim)
 
 
@@ -154,7 +155,7 @@ class ParallelCNNLSTM(nn.Module):
     hidden: int = 64
     features: int = 32
     unroll: int = 1
-    lstm: str = "fused"  # "fused": input projections hoisted out of the scan; "flax": flax's nn.RNN
+    lstm: str = "fused"  # "fused": `lstm_final_states`' scan, the final state only; "flax": flax's nn.RNN
 
     @nn.compact
     def __call__(self, x, targets=None, teacher_forcing=0.0, key=None):
@@ -163,8 +164,8 @@ class ParallelCNNLSTM(nn.Module):
         if self.lstm == "flax":
             lstm = nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll)(x[None])[0, -1]
         else:
-            w_x, w_h, b = LSTMWeights(self.hidden, name="OptimizedLSTMCell_0")(x.shape[-1])
-            lstm = lstm_final_states((x @ w_x)[None], w_h[None], b[None], self.unroll)[0]
+            weights = LSTMWeights(self.hidden, name="OptimizedLSTMCell_0")(x.shape[-1])
+            lstm = lstm_final_states([x], [weights], self.unroll)[0]
         feat = nn.relu(nn.Dense(self.hidden)(jnp.concatenate([cnn, lstm])))
         return nn.Dense(self.horizon * self.out_dim)(feat).reshape(self.horizon, self.out_dim)
 
