@@ -182,7 +182,11 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    scenarios.run(pathlib.Path(args.out), decoder, mc, args.seeds, args.small, chosen, bar_factory=_Bar)
+    try:
+        scenarios.run(pathlib.Path(args.out), decoder, mc, args.seeds, args.small, chosen, bar_factory=_Bar)
+    except ValueError as e:  # a folder holding another run's results or checkpoints
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -415,7 +419,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="the four adaptation scenarios: MAML vs the standalone model over seeds (the study's Fig. 5)",
         description="For each adaptation scenario, meta-train by MAML and train the standalone model with --seeds "
         "seeds (each its own split and initialisation, one vmapped program) and write fig5.png, table.md (final "
-        "loss mean ± SD, paired t-test, failures above loss 2) and results.json to --out.",
+        "loss mean ± SD, paired t-test, failures above loss 2) and results.json to --out. Each learner checkpoints "
+        "at every evaluation and each finished scenario is kept, so a stopped run rerun with the same settings "
+        "resumes where it stopped.",
     )
     sc.add_argument("--scenarios", type=_csv(str), help="comma-separated subset (default: all four)")
     sc.add_argument("--decoder", default="attention", help="attention (default), bilstm, cnn_bilstm or ibpa")

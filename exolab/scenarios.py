@@ -6,10 +6,17 @@ initialisation, and all seeds run as one vmapped program. Writes fig5.png (train
 mean ± SD over seeds, with the study's "loss > 2 is a failure" line), table.md and results.json: final
 test loss of MAML (after adaptation) and of the standalone pooled model, mean ± SD, a paired t-test over
 seeds (standalone vs MAML), and the number of failed adaptations.
+
+A 4000-epoch run is long: each learner of each scenario checkpoints every evaluation under
+out/checkpoints/<scenario>/<learner> (orbax, atomic), a finished scenario's results are kept in
+out/scenarios/<scenario>.json, and a rerun with the same settings resumes where it stopped: finished
+scenarios are read back, an interrupted one continues from its newest checkpoint (same result as an
+uninterrupted run). A rerun with other settings into the same folder is an error, not a silent mix.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 
@@ -18,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.stats
 
+from learners.checkpoint import Checkpointer
 from learners.export import atomic_write
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.meta_train import make_evaluator, train
@@ -33,7 +41,11 @@ def _stack(trees):
     return jax.tree.map(lambda *a: jnp.stack([jnp.asarray(x) for x in a]), *trees)
 
 
-def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key, progress=None) -> dict:
+def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key, progress=None,
+                 checkpoints: pathlib.Path | None = None, description: dict | None = None) -> dict:
+    """MAML and the standalone model on `scenario` with `seeds` seeds; with `checkpoints` (a folder) each learner
+    checkpoints every evaluation and resumes from there (`description` identifies the run).
+    progress(epoch, total, record_or_None) counts both learners' epochs: total = 2 × mc.epochs."""
     splits = [myo.scenario_split(ds, scenario, seed=s) for s in range(seeds)]
     pools = _stack(splits)
     norm = _stack([stats(ds.tasks, sp["train_tasks"], sp["train_shots"]) for sp in splits])
@@ -45,9 +57,17 @@ def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, ke
     maml = make_maml(mc, decoder_predict(dec))
     ev = make_evaluator(maml, ts, pools, norm, jax.random.fold_in(key, 2))
     out = {}
-    for name, learner in (("maml", maml), ("standalone", make_pooled(mc, decoder_predict(dec)))):
-        _, out[name] = train(learner, params0, ts, pools, norm, keys, epochs=mc.epochs, eval_every=mc.eval_every,
-                             evaluate=ev, progress=progress)
+    learners = (("maml", maml), ("standalone", make_pooled(mc, decoder_predict(dec))))
+    for i, (name, learner) in enumerate(learners):
+        step = None if progress is None else (lambda e, n, r, i=i: progress(i * n + e, 2 * n, r))
+        ckpt = None if checkpoints is None else Checkpointer(checkpoints / scenario / name, every=mc.eval_every)
+        try:
+            _, out[name] = train(learner, params0, ts, pools, norm, keys, epochs=mc.epochs,
+                                 eval_every=mc.eval_every, evaluate=ev, progress=step, checkpointer=ckpt,
+                                 description=(description or {}) | {"scenario": scenario, "learner": name})
+        finally:
+            if ckpt is not None:
+                ckpt.close()
     maml_final = np.asarray(out["maml"][-1]["test/after"])
     alone = np.asarray(out["standalone"][-1]["test/before"])
     t = scipy.stats.ttest_rel(alone, maml_final) if seeds > 1 else None
@@ -107,26 +127,42 @@ def write_outputs(out: pathlib.Path, results: dict, seeds: int) -> None:
 
 
 def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool, scenarios=myo.SCENARIOS,
-        key=None, log=print, bar_factory=None) -> dict:
+        key=None, log=print, bar_factory=None, dataset=None) -> dict:
+    """All `scenarios` into `out`, resuming a stopped run of the same settings (see the module docstring).
+    `dataset` replaces the simulated one (then `small` only names it in the run's description)."""
     out.mkdir(parents=True, exist_ok=True)
     key = jax.random.PRNGKey(0) if key is None else key
-    ds = myo.make_dataset(myo.small_config() if small else myo.default_config(), key)
-    results = {}
+    description = {"decoder": decoder, "maml": dataclasses.asdict(mc), "seeds": seeds,
+                   "data": "small" if small else "full", "key": np.asarray(jax.random.key_data(key)).tolist()}
+    done_dir = out / "scenarios"
+    results, todo = {}, []
     for sc in scenarios:
+        f = done_dir / f"{sc}.json"
+        if not f.exists():
+            todo.append(sc)
+            continue
+        saved = json.loads(f.read_text())
+        if saved["description"] != description:
+            raise ValueError(f"{out} holds results of a different run ({saved['description']}); rerun with the "
+                             f"same settings to resume, or use another --out")
+        results[sc] = saved["results"]
+    if len(todo) < len(scenarios):
+        log(f"{len(scenarios) - len(todo)} of {len(scenarios)} scenarios already done in {done_dir}")
+    if todo:
+        ds = dataset or myo.make_dataset(myo.small_config() if small else myo.default_config(), key)
+    for sc in todo:
         bar = bar_factory(sc, 2 * mc.epochs) if bar_factory else None
-        offset = {"n": 0}
-
-        def progress(e, n, r, bar=bar, offset=offset):
+        progress = (lambda e, n, r, bar=bar: bar.update(e, r)) if bar else None
+        try:
+            results[sc] = run_scenario(ds, sc, decoder, mc, seeds, key, progress, out / "checkpoints", description)
+        finally:
             if bar:
-                bar.update(offset["n"] + e, r)
-            if e == n:
-                offset["n"] += n
-
-        results[sc] = run_scenario(ds, sc, decoder, mc, seeds, key, progress)
-        if bar:
-            bar.close()
+                bar.close()
+        done_dir.mkdir(exist_ok=True)
+        atomic_write(done_dir / f"{sc}.json",
+                     (json.dumps({"description": description, "results": results[sc]}) + "\n").encode())
         log(f"{sc}: MAML {_ms(results[sc]['maml'])}, standalone {_ms(results[sc]['standalone'])}")
+    results = {sc: results[sc] for sc in scenarios}
     write_outputs(out, results, seeds)
     log((out / "table.md").read_text())
     return results
-

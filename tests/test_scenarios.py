@@ -1,7 +1,7 @@
-"""`exolab scenarios` on a tiny stand-in dataset with the 8 × 14 × 5 structure: per-seed splits, outputs."""
+"""`exolab scenarios` on a tiny stand-in dataset with the 8 × 14 × 5 structure: per-seed splits, outputs, resume."""
 
-import jax
 import numpy as np
+import pytest
 
 from exolab import scenarios
 from learners.maml import MAMLConfig
@@ -18,14 +18,53 @@ def tiny_dataset():
     return myo.MyoDataset(ts, user, movement, movement >= 7, users=[])
 
 
-def test_each_seed_gets_its_own_split_and_outputs_are_written(tmp_path):
+class _Kill(Exception):
+    pass
+
+
+def _bar(seen, kill_at=None):
+    class Bar:
+        def __init__(self, name, total):
+            assert total == 8, "both learners' epochs"
+
+        def update(self, epoch, record):
+            if epoch == kill_at:
+                raise _Kill
+            seen.append(epoch)
+
+        def close(self):
+            pass
+
+    return Bar
+
+
+def test_killed_run_resumes_to_the_uninterrupted_result_and_finished_scenarios_are_kept(tmp_path, monkeypatch):
     ds = tiny_dataset()
-    mc = MAMLConfig(epochs=2, eval_every=1, n_way=4, windows_per_shot=2, eval_windows_per_shot=2)
-    r = scenarios.run_scenario(ds, "new_users", "bilstm", mc, 2, jax.random.PRNGKey(0))
+    mc = MAMLConfig(epochs=4, eval_every=2, n_way=4, windows_per_shot=2, eval_windows_per_shot=2)
+    kw = dict(decoder="bilstm", mc=mc, seeds=2, small=True, scenarios=["new_users"], dataset=ds, log=lambda s: None)
+    full = scenarios.run(tmp_path / "full", **kw)
+    r = full["new_users"]
     assert len(r["maml"]) == 2 and np.all(np.isfinite(r["maml"])) and r["p"] is not None
     a, b = (myo.scenario_split(ds, "new_users", seed=s)["test_tasks"] for s in (0, 1))
     assert not np.array_equal(a, b), "seeds must differ in their split"
-    scenarios.write_outputs(tmp_path, {"new_users": r}, 2)
-    table = (tmp_path / "table.md").read_text()
+    table = (tmp_path / "full" / "table.md").read_text()
     assert "| new_users |" in table and "paired t" in table and "failure" in table
-    assert (tmp_path / "fig5.png").stat().st_size > 5000
+    assert (tmp_path / "full" / "fig5.png").stat().st_size > 5000
+    seen = []
+    with pytest.raises(_Kill):  # killed in MAML's epoch 3, after its epoch-2 checkpoint
+        scenarios.run(tmp_path / "killed", **kw, bar_factory=_bar(seen, kill_at=3))
+    assert seen == [1, 2] and not (tmp_path / "killed" / "scenarios").exists()
+    seen.clear()
+    resumed = scenarios.run(tmp_path / "killed", **kw, bar_factory=_bar(seen))
+    assert seen == [3, 4, 5, 6, 7, 8], "MAML resumes after its checkpoint, then the standalone model trains"
+    for k in ("maml", "standalone", "pooled_finetuned"):
+        np.testing.assert_allclose(resumed["new_users"][k], full["new_users"][k], rtol=1e-5)
+
+    def no_training(*a, **k):
+        raise AssertionError("a finished scenario must not be trained again")
+
+    monkeypatch.setattr(scenarios, "run_scenario", no_training)
+    again = scenarios.run(tmp_path / "killed", **(kw | {"dataset": None}))
+    assert again["new_users"]["maml"] == resumed["new_users"]["maml"]
+    with pytest.raises(ValueError, match="different run"):
+        scenarios.run(tmp_path / "killed", **(kw | {"seeds": 3}))
