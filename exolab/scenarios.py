@@ -80,6 +80,18 @@ def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, ke
             "standalone_failures": int((alone > FAILURE_LOSS).sum())}
 
 
+def _differences(saved: dict, now: dict, prefix: str = "") -> str:
+    """'maml.epochs: 2 there, 3 here, ...' for the settings in which two run descriptions differ."""
+    out = []
+    for k in sorted(set(saved) | set(now)):
+        a, b = saved.get(k), now.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out.append(_differences(a, b, f"{prefix}{k}."))
+        elif a != b:
+            out.append(f"{prefix}{k}: {a} there, {b} here")
+    return ", ".join(x for x in out if x)
+
+
 def _ms(v) -> str:
     a = np.asarray(v, float)
     return f"{a.mean():.4f} ± {a.std():.4f}"
@@ -143,8 +155,9 @@ def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool
             continue
         saved = json.loads(f.read_text())
         if saved["description"] != description:
-            raise ValueError(f"{out} holds results of a different run ({saved['description']}); rerun with the "
-                             f"same settings to resume, or use another --out")
+            diff = _differences(saved["description"], description)
+            raise ValueError(f"{out} holds results of a different run ({diff}); rerun with the same settings to "
+                             f"resume, or use another --out")
         results[sc] = saved["results"]
     if len(todo) < len(scenarios):
         log(f"{len(scenarios) - len(todo)} of {len(scenarios)} scenarios already done in {done_dir}")

@@ -66,5 +66,5 @@ def test_killed_run_resumes_to_the_uninterrupted_result_and_finished_scenarios_a
     monkeypatch.setattr(scenarios, "run_scenario", no_training)
     again = scenarios.run(tmp_path / "killed", **(kw | {"dataset": None}))
     assert again["new_users"]["maml"] == resumed["new_users"]["maml"]
-    with pytest.raises(ValueError, match="different run"):
+    with pytest.raises(ValueError, match="different run .seeds: 2 there, 3 here"):
         scenarios.run(tmp_path / "killed", **(kw | {"seeds": 3}))
