@@ -24,7 +24,15 @@ import optax
 from exolab.sweep import SHORT
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.maml_grid import GridMAML
-from learners.networks.decoders import DECODERS, LSTM_IMPLS, RECURRENT, default_unroll, make_decoder
+from learners.networks.decoders import (
+    CONV_IMPLS,
+    DECODERS,
+    LSTM_IMPLS,
+    RECURRENT,
+    default_conv,
+    default_unroll,
+    make_decoder,
+)
 from tasks import myo
 from tasks.taskset import normalise, sample_episode, stats
 
@@ -40,10 +48,13 @@ def _time(f, *args, repeats: int):
     return compile_s, (time.perf_counter() - t) / repeats
 
 
-def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int, str] | None = None, shapes=None):
+def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int, str] | None = None, shapes=None,
+                   conv: str | None = None):
     """(jitted epoch over `seeds` restarts, its arguments); `variant` (unroll, lstm) for the recurrent decoders'
-    scans; `shapes` ((n_way, k_shot), ...): those configurations as one GridMAML program instead of cfg's."""
+    scans; `shapes` ((n_way, k_shot), ...): those configurations as one GridMAML program instead of cfg's;
+    `conv` the CNN encoder's convolutions (default: the backend's)."""
     hp = dict(zip(("unroll", "lstm"), variant, strict=True)) if variant is not None and decoder in RECURRENT else {}
+    hp |= {"conv": conv} if conv is not None else {}
     dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1], **hp)
     maml = make_maml(cfg, decoder_predict(dec))
     maml = maml if shapes is None else GridMAML(maml, tuple(shapes))
@@ -55,8 +66,8 @@ def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int,
     return step, (state, ts, tasks, shots, keys)
 
 
-def vmapped_epoch_s(ts, decoder, cfg: MAMLConfig, seeds: int, repeats: int):
-    step, args = _vmapped_epoch(ts, decoder, cfg, seeds)
+def vmapped_epoch_s(ts, decoder, cfg: MAMLConfig, seeds: int, repeats: int, conv: str | None = None):
+    step, args = _vmapped_epoch(ts, decoder, cfg, seeds, conv=conv)
     return _time(lambda *a: step(*a)[0], *args, repeats=repeats)
 
 
@@ -152,8 +163,8 @@ def _label(decoder: str, variant: tuple[int, str]) -> str:
     return f"{variant[0]}, {variant[1]}" if decoder in RECURRENT else "—"
 
 
-def loop_epoch_s(ts, decoder, cfg: MAMLConfig, repeats: int):
-    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
+def loop_epoch_s(ts, decoder, cfg: MAMLConfig, repeats: int, conv: str = "xla"):
+    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1], conv=conv)
     maml = make_maml(cfg, decoder_predict(dec))
     params = dec.init(jax.random.PRNGKey(0), ts.signals[0, 0, : ts.window])
     opt = optax.adam(cfg.outer_lr)
@@ -195,6 +206,9 @@ def main() -> None:
                    f"({', '.join(LSTM_IMPLS)}: the same function, one scan for both directions or flax's two)")
     p.add_argument("--shots", default="1,2,3,4", help="K values timed by --table1")
     p.add_argument("--ways", default="5,8,10", help="N values timed by --table1")
+    p.add_argument("--conv", default=None, help="comma-separated CNN encoder implementations timed by the base "
+                   f"table ({', '.join(CONV_IMPLS)}: the same function; default: the backend's default_conv())")
+    p.add_argument("--meta-batches", default="12,112", help="meta-batch sizes (tasks) timed by the base table")
     p.add_argument("--grid", action="store_true",
                    help="with --table1, also time each decoder's configurations as one GridMAML program")
     a = p.parse_args()
@@ -205,15 +219,20 @@ def main() -> None:
     print(f"dataset: {ts.n_tasks} tasks × {ts.n_shots} shots, {ts.signals.shape[2]} samples "
           f"({time.perf_counter() - t:.0f} s)", flush=True)
     print("\n| meta-batch | variant | compile s | epoch ms | speed-up vs loop |\n|---|---|---|---|---|")
-    for n_way in () if a.skip_base else (12, 112):
+    convs = a.conv.split(",") if a.conv else [default_conv()]
+    for n_way in () if a.skip_base else (int(n) for n in a.meta_batches.split(",")):
         cfg = MAMLConfig(n_way=n_way, windows_per_shot=a.windows)
+        # the loop's per-task program has unbatched weights, where flax's nn.Conv is a plain convolution
         c_l, e_l = loop_epoch_s(ts, "attention_cnn_lstm", cfg, a.repeats)
         print(f"| {n_way} tasks | per-task Python loop, 1 seed | {c_l:.1f} | {e_l * 1e3:.0f} | 1.0 |", flush=True)
-        c_v, e_v = vmapped_epoch_s(ts, "attention_cnn_lstm", cfg, 1, a.repeats)
-        print(f"| {n_way} tasks | vmapped, 1 seed | {c_v:.1f} | {e_v * 1e3:.0f} | {e_l / e_v:.1f} |", flush=True)
-        c_s, e_s = vmapped_epoch_s(ts, "attention_cnn_lstm", cfg, a.seeds, a.repeats)
-        print(f"| {n_way} tasks | vmapped, {a.seeds} seeds | {c_s:.1f} | {e_s * 1e3:.0f} | "
-              f"{a.seeds * e_l / e_s:.1f} (per seed) |", flush=True)
+        for conv in convs:
+            c_v, e_v = vmapped_epoch_s(ts, "attention_cnn_lstm", cfg, 1, a.repeats, conv)
+            print(f"| {n_way} tasks | vmapped, conv {conv}, 1 seed | {c_v:.1f} | {e_v * 1e3:.0f} | {e_l / e_v:.1f} |",
+                  flush=True)
+            if a.seeds > 1:
+                c_s, e_s = vmapped_epoch_s(ts, "attention_cnn_lstm", cfg, a.seeds, a.repeats, conv)
+                print(f"| {n_way} tasks | vmapped, conv {conv}, {a.seeds} seeds | {c_s:.1f} | {e_s * 1e3:.0f} | "
+                      f"{a.seeds * e_l / e_s:.1f} (per seed) |", flush=True)
     if a.table1:
         alias = {short: name for name, short in SHORT.items()}  # the sweep's names work here too
         unrolls = tuple(int(u) for u in a.unroll.split(",")) if a.unroll else (default_unroll(),)

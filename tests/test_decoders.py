@@ -116,6 +116,30 @@ def test_fused_lstm_scan_matches_flax_rnn_modules(name):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.parametrize("name", ["attention_cnn_lstm", "cnn_bilstm", "parallel_cnn_lstm"])
+def test_patch_convolutions_are_flax_convolutions(name):
+    """conv="patches" (shifted slices and a matrix product) is nn.Conv with SAME padding and stride 2: the same
+    parameters, outputs and gradients, also vmapped over per-task weights as MAML's inner loop runs it; W = 42: the
+    first strided layer pads 1 + 2 samples, the second 2 + 2."""
+    x = jax.random.normal(jax.random.PRNGKey(4), (2, 3, 42, C))  # tasks × windows
+    y = jax.random.normal(jax.random.PRNGKey(6), (2, 3, T, D))
+    dec, reference = (make_decoder(name, horizon=T, out_dim=D, conv=c) for c in ("patches", "xla"))
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    params, ref_params = (jax.vmap(lambda k, d=d: d.init(k, x[0, 0]))(keys) for d in (dec, reference))
+    assert jax.tree.structure(params) == jax.tree.structure(ref_params)
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(ref_params), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+    def loss(d):
+        per_task = lambda p, xs, ys: jnp.mean((jax.vmap(lambda w: d.apply(p, w))(xs) - ys) ** 2)  # noqa: E731
+        return jax.jit(jax.value_and_grad(lambda p: jnp.sum(jax.vmap(per_task)(p, x, y))))
+
+    (l_new, g_new), (l_ref, g_ref) = loss(dec)(params), loss(reference)(params)
+    np.testing.assert_allclose(l_new, l_ref, rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(g_new), jax.tree.leaves(g_ref), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+
+
 @pytest.mark.parametrize("name", ["bilstm", "cnn_bilstm", "parallel_cnn_lstm"])
 def test_unrolled_lstm_is_the_same_function(name):
     """`unroll` only regroups the recurrent scan: same parameters, same outputs and gradients (W = 40 is not
@@ -145,3 +169,19 @@ def test_recurrent_decoders_take_the_backend_default_unroll(monkeypatch):
         assert dec.module.unroll == 8 and dec.describe()["unroll"] == 8
     assert make_decoder("bilstm", T, D, unroll=2).module.unroll == 2
     assert "unroll" not in make_decoder("attention_cnn_lstm", T, D).hparams
+
+
+def test_convolutional_decoders_take_the_backend_default_conv(monkeypatch):
+    """No `conv` given: "patches" on the CPU (recorded in the hparams), flax's nn.Conv on a GPU; unknown is an error."""
+    from learners.networks import decoders
+
+    for name in decoders.CONVOLUTIONAL:
+        assert make_decoder(name, T, D).describe()["conv"] == "patches"
+    assert "conv" not in make_decoder("bilstm", T, D).hparams
+    monkeypatch.setattr(decoders.jax, "default_backend", lambda: "gpu")
+    for name in decoders.CONVOLUTIONAL:
+        dec = make_decoder(name, T, D)
+        assert "conv" not in dec.hparams and dec.module.conv == "xla"
+    assert make_decoder("attention_cnn_lstm", T, D, conv="patches").module.conv == "patches"
+    with pytest.raises(ValueError, match="unknown conv 'fft'"):
+        make_decoder("attention_cnn_lstm", T, D, conv="fft")

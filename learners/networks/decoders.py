@@ -19,6 +19,9 @@ teacher forcing at a ratio that `teacher_forcing_schedule` decays.
 - `cnn_bilstm`: the CNN encoder, then a bidirectional LSTM → dense T·D.
 - `parallel_cnn_lstm` ("IBPA"): a CNN branch and an LSTM branch in parallel,
   concatenated → dense T·D.
+
+The CNN encoder's convolutions are flax's `nn.Conv` (`conv="xla"`) or the same function as shifted slices
+and one matrix product (`conv="patches"`, the default on a CPU; see `default_conv`).
 """
 
 from __future__ import annotations
@@ -34,16 +37,46 @@ import optax
 from flax.linen.recurrent import DenseParams  # the parameter-only Dense that flax's LSTM cells use
 
 
-class CNNEncoder(nn.Module):
-    """Three conv layers (kernel 5, ReLU), the last two with stride 2: (W, C) -> (K, features)."""
+class PatchConv(nn.Module):
+    """`nn.Conv(features, (k,), strides, padding="SAME")` on one sequence (W, C), as k shifted slices and one
+    matrix product. Same parameters (names, shapes, init) and outputs; under `vmap` with per-task weights (MAML's
+    inner loop) it is a batched matrix product where `nn.Conv` becomes a grouped convolution, which XLA's CPU
+    backend runs several times slower (README, decoders)."""
 
-    features: int = 32
+    features: int
+    kernel_size: tuple[int]
+    strides: tuple[int] = (1,)
 
     @nn.compact
     def __call__(self, x):
-        x = nn.relu(nn.Conv(self.features, (5,), padding="SAME")(x))
-        x = nn.relu(nn.Conv(self.features, (5,), strides=(2,), padding="SAME")(x))
-        return nn.relu(nn.Conv(self.features, (5,), strides=(2,), padding="SAME")(x))
+        (k,), (s,) = self.kernel_size, self.strides
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, x.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        w = x.shape[0]
+        out = -(-w // s)
+        pad = max((out - 1) * s + k - w, 0)  # "SAME": as lax.padtype_to_pads splits it
+        xp = jnp.pad(x, ((pad // 2, pad - pad // 2), (0, 0)))
+        patches = jnp.stack([xp[i : i + (out - 1) * s + 1 : s] for i in range(k)], axis=1)  # (out, k, C)
+        return jnp.einsum("wkc,kcf->wf", patches, kernel) + bias
+
+
+class CNNEncoder(nn.Module):
+    """Three conv layers (kernel 5, ReLU), the last two with stride 2: (W, C) -> (K, features).
+
+    conv: "xla" (flax's `nn.Conv`) or "patches" (`PatchConv`, the same function)."""
+
+    features: int = 32
+    conv: str = "xla"
+
+    @nn.compact
+    def __call__(self, x):
+        for i, stride in enumerate((1, 2, 2)):  # named as nn.Conv's auto-names: Conv_0, Conv_1, Conv_2
+            if self.conv == "xla":
+                conv = nn.Conv(self.features, (5,), strides=(stride,), padding="SAME", name=f"Conv_{i}")
+            else:
+                conv = PatchConv(self.features, (5,), (stride,), name=f"Conv_{i}")
+            x = nn.relu(conv(x))
+        return x
 
 
 class AttentionCNNLSTM(nn.Module):
@@ -52,10 +85,11 @@ class AttentionCNNLSTM(nn.Module):
     features: int = 32
     hidden: int = 64
     embed: int = 16
+    conv: str = "xla"  # CNNEncoder's convolutions: "xla" (nn.Conv) or "patches" (the same function)
 
     @nn.compact
     def __call__(self, x, targets=None, teacher_forcing=0.0, key=None):
-        a = CNNEncoder(self.features)(x)  # (K, F)
+        a = CNNEncoder(self.features, self.conv)(x)  # (K, F)
         att_a = nn.Dense(self.hidden, use_bias=False, name="att_a")(a)  # W_a a_j, (K, H)
         att_h = nn.Dense(self.hidden, name="att_h")
         att_v = nn.Dense(1, use_bias=False, name="att_v")
@@ -130,12 +164,13 @@ class BiLSTM(nn.Module):
     features: int = 32
     unroll: int = 1  # LSTM steps per scan iteration (same function; fewer, larger steps for the compiler)
     lstm: str = "fused"  # "fused": both directions in one scan; "flax": flax's nn.RNN, one scan each (same function)
+    conv: str = "xla"  # with use_cnn: CNNEncoder's convolutions
 
     @nn.compact
     def __call__(self, x, targets=None, teacher_forcing=0.0, key=None):
         del targets, teacher_forcing, key
         if self.use_cnn:
-            x = CNNEncoder(self.features)(x)
+            x = CNNEncoder(self.features, self.conv)(x)
         if self.lstm == "flax":
             rnn = nn.Bidirectional(nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll),
                                    nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll))
@@ -156,11 +191,12 @@ class ParallelCNNLSTM(nn.Module):
     features: int = 32
     unroll: int = 1
     lstm: str = "fused"  # "fused": `lstm_final_states`' scan, the final state only; "flax": flax's nn.RNN
+    conv: str = "xla"  # CNNEncoder's convolutions
 
     @nn.compact
     def __call__(self, x, targets=None, teacher_forcing=0.0, key=None):
         del targets, teacher_forcing, key
-        cnn = CNNEncoder(self.features)(x).mean(axis=0)
+        cnn = CNNEncoder(self.features, self.conv)(x).mean(axis=0)
         if self.lstm == "flax":
             lstm = nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll)(x[None])[0, -1]
         else:
@@ -203,7 +239,18 @@ class Decoder:
 
 
 RECURRENT = ("bilstm", "cnn_bilstm", "parallel_cnn_lstm")  # decoders with `unroll` and `lstm` hyper-parameters
+CONVOLUTIONAL = ("attention_cnn_lstm", "cnn_bilstm", "parallel_cnn_lstm")  # decoders with a `conv` hyper-parameter
 LSTM_IMPLS = ("fused", "flax")
+CONV_IMPLS = ("xla", "patches")
+
+
+def default_conv() -> str:
+    """The CNN encoder's `conv` when none is given: "patches" on a CPU, "xla" (flax's nn.Conv) elsewhere.
+
+    Measured with `benchmarks/maml_speed.py --conv xla,patches` (README, MAML speed): on the 2-core CPU the
+    patch product made the attention CNN-LSTM's vmapped MAML epoch several times faster; untimed on a GPU.
+    """
+    return "patches" if jax.default_backend() == "cpu" else "xla"
 
 
 def default_unroll() -> int:
@@ -219,13 +266,18 @@ def default_unroll() -> int:
 def make_decoder(name: str, horizon: int, out_dim: int, **hparams) -> Decoder:
     """Build decoder `name` (one of DECODERS) predicting `horizon` future samples of `out_dim` values.
 
-    A recurrent decoder given no `unroll` gets `default_unroll()` (recorded in its hparams when not 1)."""
+    A recurrent decoder given no `unroll` gets `default_unroll()` (recorded in its hparams when not 1), a
+    convolutional one given no `conv` gets `default_conv()` (recorded when not "xla")."""
     if name not in _MODULES:
         raise ValueError(f"unknown decoder {name!r}; choose one of {', '.join(DECODERS)}")
     if hparams.get("lstm", "fused") not in LSTM_IMPLS:
         raise ValueError(f"unknown lstm {hparams['lstm']!r} for {name}; choose one of {', '.join(LSTM_IMPLS)}")
+    if hparams.get("conv", "xla") not in CONV_IMPLS:
+        raise ValueError(f"unknown conv {hparams['conv']!r} for {name}; choose one of {', '.join(CONV_IMPLS)}")
     if name in RECURRENT and "unroll" not in hparams and (unroll := default_unroll()) != 1:
         hparams["unroll"] = unroll
+    if name in CONVOLUTIONAL and "conv" not in hparams and (conv := default_conv()) != "xla":
+        hparams["conv"] = conv
     return Decoder(name, horizon, out_dim, dict(hparams), _MODULES[name](horizon=horizon, out_dim=out_dim, **hparams))
 
 
