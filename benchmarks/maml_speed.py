@@ -163,8 +163,9 @@ def _label(decoder: str, variant: tuple[int, str]) -> str:
     return f"{variant[0]}, {variant[1]}" if decoder in RECURRENT else "—"
 
 
-def loop_epoch_s(ts, decoder, cfg: MAMLConfig, repeats: int, conv: str = "xla"):
-    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1], conv=conv)
+def loop_epoch_s(ts, decoder, cfg: MAMLConfig, repeats: int):
+    # the loop's per-task program has unbatched weights, where flax's nn.Conv is a plain convolution
+    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1], conv="xla")
     maml = make_maml(cfg, decoder_predict(dec))
     params = dec.init(jax.random.PRNGKey(0), ts.signals[0, 0, : ts.window])
     opt = optax.adam(cfg.outer_lr)
@@ -222,7 +223,6 @@ def main() -> None:
     convs = a.conv.split(",") if a.conv else [default_conv()]
     for n_way in () if a.skip_base else (int(n) for n in a.meta_batches.split(",")):
         cfg = MAMLConfig(n_way=n_way, windows_per_shot=a.windows)
-        # the loop's per-task program has unbatched weights, where flax's nn.Conv is a plain convolution
         c_l, e_l = loop_epoch_s(ts, "attention_cnn_lstm", cfg, a.repeats)
         print(f"| {n_way} tasks | per-task Python loop, 1 seed | {c_l:.1f} | {e_l * 1e3:.0f} | 1.0 |", flush=True)
         for conv in convs:

@@ -52,10 +52,9 @@ class PatchConv(nn.Module):
         (k,), (s,) = self.kernel_size, self.strides
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, x.shape[-1], self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
-        w = x.shape[0]
-        out = -(-w // s)
-        pad = max((out - 1) * s + k - w, 0)  # "SAME": as lax.padtype_to_pads splits it
-        xp = jnp.pad(x, ((pad // 2, pad - pad // 2), (0, 0)))
+        ((lo, hi),) = jax.lax.padtype_to_pads((x.shape[0],), (k,), (s,), "SAME")  # nn.Conv's own split
+        xp = jnp.pad(x, ((lo, hi), (0, 0)))
+        out = (xp.shape[0] - k) // s + 1
         patches = jnp.stack([xp[i : i + (out - 1) * s + 1 : s] for i in range(k)], axis=1)  # (out, k, C)
         return jnp.einsum("wkc,kcf->wf", patches, kernel) + bias
 
