@@ -124,7 +124,9 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
     description = {"decoder": dec.describe(), "maml": dataclasses.asdict(mc), "data": cfg.data, "seeds": S}
 
     histories, states = {}, {}
-    for name, learner in (("maml", maml), ("pooled", make_pooled(mc, predict, lr=cfg.pooled_lr))):
+    # one set of weights over a batch: nn.Conv beats the patch product there (Decoder.with_conv)
+    pooled = make_pooled(mc, decoder_predict(dec.with_conv("xla")), lr=cfg.pooled_lr)
+    for name, learner in (("maml", maml), ("pooled", pooled)):
         ckpt = Checkpointer(out / "checkpoints" / name, every=mc.eval_every)
         bar = progress_factory(name, mc.epochs) if progress_factory else None
         t = time.perf_counter()

@@ -57,7 +57,8 @@ def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, ke
     maml = make_maml(mc, decoder_predict(dec))
     ev = make_evaluator(maml, ts, pools, norm, jax.random.fold_in(key, 2))
     out = {}
-    learners = (("maml", maml), ("standalone", make_pooled(mc, decoder_predict(dec))))
+    # one set of weights over a batch: nn.Conv beats the patch product there (Decoder.with_conv)
+    learners = (("maml", maml), ("standalone", make_pooled(mc, decoder_predict(dec.with_conv("xla")))))
     for i, (name, learner) in enumerate(learners):
         step = None if progress is None else (lambda e, n, r, i=i: progress(i * n + e, 2 * n, r))
         ckpt = None if checkpoints is None else Checkpointer(checkpoints / scenario / name, every=mc.eval_every)

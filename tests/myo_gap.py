@@ -21,7 +21,7 @@ def _windows(ts, key, tasks, shots, m):
 
 def train_decoder(ts, decoder, train_tasks, train_shots, steps, seed):
     """Adam (1e-3) on 16 tasks × 1 window per step; returns (Decoder, params)."""
-    dec = make_decoder(decoder, horizon=ts.horizon // ts.target_stride, out_dim=ts.targets.shape[-1])
+    dec = make_decoder(decoder, horizon=ts.horizon // ts.target_stride, out_dim=ts.targets.shape[-1]).with_conv("xla")
     params = dec.init(jax.random.PRNGKey(seed), ts.signals[0, 0, : ts.window])
     opt = optax.adam(1e-3)
     train_tasks, train_shots = jnp.asarray(train_tasks), jnp.asarray(train_shots)

@@ -118,12 +118,14 @@ def test_fused_lstm_scan_matches_flax_rnn_modules(name):
 
 @pytest.mark.parametrize("name", ["attention_cnn_lstm", "cnn_bilstm", "parallel_cnn_lstm"])
 def test_patch_convolutions_are_flax_convolutions(name):
-    """conv="patches" (shifted slices and a matrix product) is nn.Conv with SAME padding and stride 2: the same
-    parameters, outputs and gradients, also vmapped over per-task weights as MAML's inner loop runs it; W = 42: the
-    first strided layer pads 1 + 2 samples, the second 2 + 2."""
+    """conv="patches" (shifted slices and a matrix product) is nn.Conv (`with_conv("xla")`) with SAME padding and
+    stride 2: the same parameters, outputs and gradients, also vmapped over per-task weights as MAML's inner loop
+    runs it; W = 42: the first strided layer pads 1 + 2 samples, the second 2 + 2."""
     x = jax.random.normal(jax.random.PRNGKey(4), (2, 3, 42, C))  # tasks × windows
     y = jax.random.normal(jax.random.PRNGKey(6), (2, 3, T, D))
-    dec, reference = (make_decoder(name, horizon=T, out_dim=D, conv=c) for c in ("patches", "xla"))
+    dec = make_decoder(name, horizon=T, out_dim=D, conv="patches")
+    reference = dec.with_conv("xla")  # the same parameters run by nn.Conv
+    assert reference.module.conv == "xla" and reference.with_conv("patches").module.conv == "patches"
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     params, ref_params = (jax.vmap(lambda k, d=d: d.init(k, x[0, 0]))(keys) for d in (dec, reference))
     assert jax.tree.structure(params) == jax.tree.structure(ref_params)
@@ -177,7 +179,8 @@ def test_convolutional_decoders_take_the_backend_default_conv(monkeypatch):
 
     for name in decoders.CONVOLUTIONAL:
         assert make_decoder(name, T, D).describe()["conv"] == "patches"
-    assert "conv" not in make_decoder("bilstm", T, D).hparams
+    bilstm = make_decoder("bilstm", T, D)
+    assert "conv" not in bilstm.hparams and bilstm.with_conv("xla") is bilstm
     monkeypatch.setattr(decoders.jax, "default_backend", lambda: "gpu")
     for name in decoders.CONVOLUTIONAL:
         dec = make_decoder(name, T, D)
@@ -185,3 +188,5 @@ def test_convolutional_decoders_take_the_backend_default_conv(monkeypatch):
     assert make_decoder("attention_cnn_lstm", T, D, conv="patches").module.conv == "patches"
     with pytest.raises(ValueError, match="unknown conv 'fft'"):
         make_decoder("attention_cnn_lstm", T, D, conv="fft")
+    with pytest.raises(ValueError, match="unknown conv 'fft'"):
+        make_decoder("cnn_bilstm", T, D).with_conv("fft")

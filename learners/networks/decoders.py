@@ -21,7 +21,8 @@ teacher forcing at a ratio that `teacher_forcing_schedule` decays.
   concatenated → dense T·D.
 
 The CNN encoder's convolutions are flax's `nn.Conv` (`conv="xla"`) or the same function as shifted slices
-and one matrix product (`conv="patches"`, the default on a CPU; see `default_conv`).
+and one matrix product (`conv="patches"`, the default on a CPU; see `default_conv`); `Decoder.with_conv`
+switches between them on the same parameters.
 """
 
 from __future__ import annotations
@@ -235,6 +236,15 @@ class Decoder:
     def describe(self) -> dict[str, Any]:
         """JSON description that `make_decoder(**desc)` rebuilds."""
         return {"name": self.name, "horizon": self.horizon, "out_dim": self.out_dim, **self.hparams}
+
+    def with_conv(self, conv: str) -> Decoder:
+        """The same function and parameter tree with the CNN encoder's convolutions as `conv` (no-op without one).
+
+        Pick per use: "patches" pays off where each example has its own weights (MAML's vmapped tasks), nn.Conv
+        ("xla") where one set of weights runs over a batch (conventional training, bulk inference)."""
+        if self.name not in CONVOLUTIONAL or self.hparams.get("conv", "xla") == conv:
+            return self
+        return make_decoder(self.name, self.horizon, self.out_dim, **(self.hparams | {"conv": conv}))
 
 
 RECURRENT = ("bilstm", "cnn_bilstm", "parallel_cnn_lstm")  # decoders with `unroll` and `lstm` hyper-parameters
