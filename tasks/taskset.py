@@ -131,20 +131,26 @@ def sample_episode(key, ts: TaskSet, task_pool, n_way: int, k_shot: int, windows
                    shot_pool=None) -> Episode:
     """N-way K-shot episode: N tasks from `task_pool`, K support shots each, the rest of `shot_pool` as query.
 
-    Jittable with static n_way, k_shot, windows_per_shot; pools are index arrays.
+    Jittable with static n_way, k_shot, windows_per_shot; pools are index arrays. Tasks (without replacement)
+    and each task's shot order are uniform random permutations, window starts uniform over a shot's valid
+    starts. All of it comes from one uniform draw: every separate random call costs XLA ~0.5 s of compile on
+    a CPU, and per-task draws under `vmap` made this sampler take several seconds to compile in every program
+    that used it (`python benchmarks/episode_compile.py`).
     """
     task_pool = jnp.asarray(task_pool)
     shot_pool = jnp.arange(ts.n_shots) if shot_pool is None else jnp.asarray(shot_pool)
     check_episode(n_way, k_shot, task_pool.shape[0], shot_pool.shape[0])
-    k_task, k_rest = jax.random.split(key)
-    tasks = jax.random.choice(k_task, task_pool, (n_way,), replace=False)
+    P, S, m = task_pool.shape[0], shot_pool.shape[0], windows_per_shot
+    u = jax.random.uniform(key, (P + n_way * S * (1 + m),))
+    tasks = task_pool[jnp.argsort(u[:P])[:n_way]]  # (N,)
+    shots = shot_pool[jnp.argsort(u[P : P + n_way * S].reshape(n_way, S), axis=1)]  # (N, S): K support, then query
+    hi = (ts.lengths[tasks[:, None], shots] - ts.window - ts.horizon + 1)[..., None]  # valid starts per shot
+    starts = jnp.minimum((u[P + n_way * S :].reshape(n_way, S, m) * hi).astype(jnp.int32), hi - 1)  # (N, S, m)
 
-    def per_task(k, task):
-        k_perm, k_s, k_q = jax.random.split(k, 3)
-        shots = jax.random.permutation(k_perm, shot_pool)
-        sx, sy = sample_windows(ts, k_s, task, shots[:k_shot], windows_per_shot)
-        qx, qy = sample_windows(ts, k_q, task, shots[k_shot:], windows_per_shot)
-        return sx, sy, qx, qy
+    def per_shot(task, shot, st):
+        return gather_windows(ts.signals[task, shot], ts.targets[task, shot], st, ts.window, ts.horizon,
+                              ts.target_stride)
 
-    sx, sy, qx, qy = jax.vmap(per_task)(jax.random.split(k_rest, n_way), tasks)
-    return Episode(sx, sy, qx, qy, tasks)
+    x, y = jax.vmap(jax.vmap(per_shot, in_axes=(None, 0, 0)))(tasks, shots, starts)  # (N, S, m, ...)
+    flat = lambda a: a.reshape(n_way, -1, *a.shape[3:])  # noqa: E731
+    return Episode(flat(x[:, :k_shot]), flat(y[:, :k_shot]), flat(x[:, k_shot:]), flat(y[:, k_shot:]), tasks)

@@ -46,6 +46,25 @@ def test_windows_never_reach_padding():
     assert np.all(np.diff(x, axis=-1) > 0.005)
 
 
+def test_tasks_shots_and_window_starts_are_uniform():
+    """Over 4000 episodes: each of 6 tasks in half the 3-way episodes, each shot of a task its support shot in a
+    fifth, and every valid window start of a shot drawn, the first and last included, about equally often."""
+    ts = _toy()
+    ep = jax.jit(jax.vmap(lambda k: sample_episode(k, ts, np.arange(6), 3, 1, 8)))(
+        jax.random.split(jax.random.PRNGKey(5), 4000))
+    tasks = np.asarray(ep.task_ids)
+    np.testing.assert_allclose(np.bincount(tasks.ravel(), minlength=6) / 4000, 0.5, atol=0.03)
+    shots = (np.asarray(ep.support_y[:, :, 0, 0, 0]) - 10 * tasks).astype(int)  # target value encodes the shot
+    for t in range(6):
+        np.testing.assert_allclose(np.bincount(shots[tasks == t], minlength=5) / np.sum(tasks == t), 0.2, atol=0.03)
+    x = np.asarray(ep.support_x[:, :, :, 0, 0])  # first sample of each window: task + start / 100
+    starts = np.rint((x - tasks[..., None]) * 100).astype(int)
+    sel = (tasks[..., None] == 0) & (shots[..., None] == 0) & np.ones_like(starts, bool)
+    hi = int(ts.lengths[0, 0]) - ts.window - ts.horizon + 1
+    counts = np.bincount(starts[sel], minlength=hi)
+    assert len(counts) == hi and counts.min() > 0.5 * counts.mean() and counts.max() < 1.5 * counts.mean(), counts
+
+
 def test_pools_restrict_tasks_and_errors_are_clear():
     ts = _toy()
     ep = sample_episode(jax.random.PRNGKey(1), ts, np.array([4, 5]), n_way=2, k_shot=1, windows_per_shot=2)
