@@ -8,6 +8,7 @@ Shapes are the study's dataset (112 tasks × 5 shots, 21 channels, window 481); 
 
     python benchmarks/episode_compile.py
     python benchmarks/episode_compile.py --configs 12x1x16,5x4x16 --repeats 3
+    python benchmarks/episode_compile.py --maml    # also a whole MAML outer epoch with each sampler
 """
 
 from __future__ import annotations
@@ -38,12 +39,32 @@ def per_task_sampler(key, ts, task_pool, n_way, k_shot, windows_per_shot, shot_p
     return Episode(*jax.vmap(per_task)(jax.random.split(k_rest, n_way), tasks), tasks)
 
 
-def compile_s(sampler, ts, n_way, k_shot, m, n_pool) -> float:
+def compile_s(sampler, ts, n_way, k_shot, m, n_pool, then=None, state=None) -> float:
+    """Seconds to compile `sampler` alone, or with `then(state, episode)` after it (state: abstract)."""
     spec = jax.ShapeDtypeStruct
     args = (jax.random.PRNGKey(0), ts, spec((n_pool,), jnp.int32), spec((5,), jnp.int32))
+    if then is None:
+        f = lambda k, ts, tp, sp: sampler(k, ts, tp, n_way, k_shot, m, sp)  # noqa: E731
+    else:
+        f = lambda st, k, ts, tp, sp: then(st, sampler(k, ts, tp, n_way, k_shot, m, sp))  # noqa: E731
+        args = (state, *args)
     t = time.perf_counter()
-    jax.jit(lambda k, ts, tp, sp: sampler(k, ts, tp, n_way, k_shot, m, sp)).lower(*args).compile()
+    jax.jit(f).lower(*args).compile()
     return time.perf_counter() - t
+
+
+def maml_rows(ts, n, k, m) -> None:
+    """Compile seconds of one second-order MAML outer epoch (attention CNN-LSTM) with each sampler."""
+    from learners.maml import MAMLConfig, decoder_predict, make_maml
+    from learners.networks.decoders import make_decoder
+
+    dec = make_decoder("attention_cnn_lstm", ts.horizon // ts.target_stride, 3)
+    maml = make_maml(MAMLConfig(n_way=n, k_shot=k, windows_per_shot=m), decoder_predict(dec))
+    state = jax.eval_shape(lambda: maml.init(dec.init(jax.random.PRNGKey(0), jnp.zeros((ts.window, 21)))))
+    old = compile_s(per_task_sampler, ts, n, k, m, max(n, 42), maml.update, state)
+    new = compile_s(sample_episode, ts, n, k, m, max(n, 42), maml.update, state)
+    print(f"| MAML outer epoch, {n}-way {k}-shot × {m} ({dec.hparams.get('conv', 'xla')} conv) | {old:.1f} | "
+          f"{new:.1f} | {old / new:.2f}× |", flush=True)
 
 
 def main() -> None:
@@ -51,6 +72,7 @@ def main() -> None:
     p.add_argument("--configs", default="12x1x16,5x1x16,10x4x16,14x1x32",
                    help="comma-separated NxKxM: N-way, K-shot, windows per shot (14x1x32: an evaluation)")
     p.add_argument("--repeats", type=int, default=2, help="compiles per sampler and configuration (median)")
+    p.add_argument("--maml", action="store_true", help="also compile a whole MAML outer epoch (first config)")
     a = p.parse_args()
     L = 45_000  # padded stream length of the study's dataset (about 23 s at 1925 Hz)
     f32 = jnp.float32
@@ -65,6 +87,8 @@ def main() -> None:
         old = np.median([compile_s(per_task_sampler, ts, n, k, m, n_pool) for _ in range(a.repeats)])
         new = np.median([compile_s(sample_episode, ts, n, k, m, n_pool) for _ in range(a.repeats)])
         print(f"| {n}-way {k}-shot × {m} | {old:.2f} | {new:.2f} | {old / new:.1f}× |", flush=True)
+    if a.maml:
+        maml_rows(ts, *(int(v) for v in a.configs.split(",")[0].split("x")))
 
 
 if __name__ == "__main__":
