@@ -39,17 +39,12 @@ def per_task_sampler(key, ts, task_pool, n_way, k_shot, windows_per_shot, shot_p
     return Episode(*jax.vmap(per_task)(jax.random.split(k_rest, n_way), tasks), tasks)
 
 
-def compile_s(sampler, ts, n_way, k_shot, m, n_pool, then=None, state=None) -> float:
-    """Seconds to compile `sampler` alone, or with `then(state, episode)` after it (state: abstract)."""
+def compile_s(sampler, ts, n_way, k_shot, m, n_pool, then=lambda state, episode: episode, state=None) -> float:
+    """Seconds to compile `sampler`, followed by `then(state, episode)` (state: abstract; default: nothing)."""
     spec = jax.ShapeDtypeStruct
-    args = (jax.random.PRNGKey(0), ts, spec((n_pool,), jnp.int32), spec((5,), jnp.int32))
-    if then is None:
-        f = lambda k, ts, tp, sp: sampler(k, ts, tp, n_way, k_shot, m, sp)  # noqa: E731
-    else:
-        f = lambda st, k, ts, tp, sp: then(st, sampler(k, ts, tp, n_way, k_shot, m, sp))  # noqa: E731
-        args = (state, *args)
+    f = lambda st, k, ts, tp, sp: then(st, sampler(k, ts, tp, n_way, k_shot, m, sp))  # noqa: E731
     t = time.perf_counter()
-    jax.jit(f).lower(*args).compile()
+    jax.jit(f).lower(state, jax.random.PRNGKey(0), ts, spec((n_pool,), jnp.int32), spec((5,), jnp.int32)).compile()
     return time.perf_counter() - t
 
 
@@ -74,7 +69,7 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=2, help="compiles per sampler and configuration (median)")
     p.add_argument("--maml", action="store_true", help="also compile a whole MAML outer epoch (first config)")
     a = p.parse_args()
-    L = 45_000  # padded stream length of the study's dataset (about 23 s at 1925 Hz)
+    L = 45_000  # a padded stream of about 23 s at 1925 Hz, near the study's; compile time hardly depends on it
     f32 = jnp.float32
     ts = TaskSet(jax.ShapeDtypeStruct((112, 5, L, 21), f32), jax.ShapeDtypeStruct((112, 5, L, 3), f32),
                  jax.ShapeDtypeStruct((112, 5), jnp.int32), 481, 100, 20)
