@@ -91,9 +91,10 @@ class _Plant:
             return jax.lax.scan(body, state, jnp.arange(self.CHUNK))[0]
 
         self._multi = jax.jit(multi)
-        self.state = robot.reset(jax.random.PRNGKey(0))
-        for _ in range(2):  # compile before the clock starts (a reset state and a stepped one differ in types)
-            self.state = self._multi(self.state, jnp.zeros(3, jnp.float32), 0)
+        # jitted: an eager reset runs MJX op by op (slower than compiling it) and its state's arrays would make
+        # the step compile a second time once it is fed its own outputs
+        self.state = jax.jit(robot.reset)(jax.random.PRNGKey(0))
+        self.state = self._multi(self.state, jnp.zeros(3, jnp.float32), 0)  # compile before the clock starts
         self.q_deg = np.rad2deg(np.asarray(self.state.data.qpos))
         self.alive, self.steps, self.behind = True, 0, 0
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -120,7 +121,7 @@ def run(rig: SimRig = SimRig()) -> dict:
     out = pathlib.Path(rig.out)
     out.mkdir(parents=True, exist_ok=True)
     robot = _robot(rig)
-    data0 = robot.reset(jax.random.PRNGKey(0)).data
+    data0 = jax.jit(robot.reset)(jax.random.PRNGKey(0)).data
     k = jnp.asarray(robot.config.torque_per_psi)
     grav = jax.jit(lambda q: robot.gravity_torque(robot.mjx_model, data0, q) / k)
     gravity_fn = lambda q_deg: np.asarray(grav(jnp.deg2rad(jnp.asarray(q_deg, jnp.float32))))  # noqa: E731

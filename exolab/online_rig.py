@@ -78,10 +78,11 @@ class _Plant:
 
         self._chunk = jax.jit(chunk)
         self._f32 = lambda a: jnp.asarray(a, jnp.float32)
-        self.state = robot.reset_with(self.models[0.0], jax.random.PRNGKey(spec.seed))
+        # jitted: an eager reset runs MJX op by op (slower than compiling it) and its state's arrays would make
+        # the chunk compile a second time once it is fed its own outputs
+        self.state = jax.jit(robot.reset_with)(self.models[0.0], jax.random.PRNGKey(spec.seed))
         z = (np.zeros((self.CHUNK, 3), np.float32),) * 2
-        for _ in range(2):  # compile before the clock starts (reset and stepped states differ in types)
-            self.state, _ = self._chunk(self.models[0.0], self.state, z, z, np.zeros(3, np.float32), 0)
+        self.state, _ = self._chunk(self.models[0.0], self.state, z, z, np.zeros(3, np.float32), 0)  # compile
         self.q_deg = np.rad2deg(np.asarray(self.state.data.qpos))
         self.hist = {k: [] for k in ("t", "applied", "ahead", "q", "gyro")}
         self.lock = threading.Lock()

@@ -14,6 +14,7 @@ path (n, 3) of (x, y, yaw).
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -97,8 +98,10 @@ def make_drive(robot: DiffDrive, controller: VelocityController = VelocityContro
     return drive
 
 
+@functools.cache
 def step_fn(robot: DiffDrive, controller: VelocityController = VelocityController()):
-    """Jitted single control period `(state, ctrl, twist (2,)) -> (state, ctrl)` for a live stream."""
+    """Jitted single control period `(state, ctrl, twist (2,)) -> (state, ctrl)` for a live stream (one per robot
+    and controller: callers share its compilation)."""
     model = robot.mjx_model
 
     @jax.jit
@@ -111,8 +114,19 @@ def step_fn(robot: DiffDrive, controller: VelocityController = VelocityControlle
 
 def start(robot: DiffDrive, key=None):
     """A robot at the origin facing +x (reset's random heading and target replaced) and the controller state
-    at rest there (zero residual, heading reference 0)."""
-    state = robot.reset(jax.random.PRNGKey(0) if key is None else key)
-    data = state.data.replace(qpos=state.data.qpos.at[3:7].set(jnp.array([1.0, 0.0, 0.0, 0.0])))
-    state = robot.step(state.replace(data=data), jnp.zeros(2, jnp.float32))  # one still period: fresh obs
-    return state, jnp.zeros(2, jnp.float32)
+    at rest there (zero residual, heading reference 0). Jitted (once per robot): run eagerly, MJX's reset and
+    step dispatch op by op, several times slower than compiling them, and `step_fn` would then compile a
+    second time, for jitted inputs after eager ones."""
+    return _start_fn(robot)(jax.random.PRNGKey(0) if key is None else key)
+
+
+@functools.cache
+def _start_fn(robot: DiffDrive):
+    @jax.jit
+    def f(key):
+        state = robot.reset(key)
+        data = state.data.replace(qpos=state.data.qpos.at[3:7].set(jnp.array([1.0, 0.0, 0.0, 0.0])))
+        state = robot.step(state.replace(data=data), jnp.zeros(2, jnp.float32))  # one still period: fresh obs
+        return state, jnp.zeros(2, jnp.float32)
+
+    return f

@@ -102,6 +102,7 @@ def test_commands_move_the_robot_over_the_twist_stream():
     for mv in ("turn_left", "turn_right"):
         assert np.linalg.norm(moves[mv][:2]) < 0.03  # turning in place
     assert np.abs(moves["stop"]).max() < 0.01
+    assert step._cache_size() == 1  # the jitted start's state and the step's own outputs: one compile
 
 
 def test_a_blocked_robot_accumulates_a_bounded_residual():
