@@ -139,7 +139,7 @@ def _fit_stack(name, x, y, st, mean, std, config, key, n_classes, ckpt, progress
     steps = n_train // config.batch
     init, train_step, train_epoch, logits_fn = _make_fns(name, config, n_classes, steps)
     k_init, k_train = jax.random.split(key)
-    state = jax.vmap(init, in_axes=(0, None))(jax.random.split(k_init, k), x[0])
+    state = jax.jit(jax.vmap(init, in_axes=(0, None)))(jax.random.split(k_init, k), x[0])  # one program, not op by op
     carry = {"state": state, "best": _variables(state), "best_score": np.full(k, -np.inf),
              "best_epoch": np.zeros(k, np.int32)}
     history, start = [], 0

@@ -78,7 +78,7 @@ def fit(x: np.ndarray, y: np.ndarray, config: GaitTrainConfig = GaitTrainConfig(
     model = GaitLSTM(config.units)
     xt, yt = jnp.asarray(x[:n_train]), jnp.asarray(y[:n_train])
     xv, yv = jnp.asarray(x[n_train:]), jnp.asarray(y[n_train:])
-    params = model.init(k_init, xt[:1])["params"]
+    params = jax.jit(model.init)(k_init, xt[:1])["params"]  # one program, not op by op
     opt = optax.inject_hyperparams(optax.adam)(learning_rate=config.lr)
     plateau = optax.contrib.reduce_on_plateau(factor=config.plateau_factor, patience=config.plateau_patience,
                                               min_scale=config.min_lr / config.lr)

@@ -20,16 +20,19 @@ from tasks import eeg_synth
 def test_decoder_shapes_train_and_eval(name):
     x = jax.random.normal(jax.random.PRNGKey(0), (3, 22, 500))
     model = make_decoder(name)
-    v = model.init({"params": jax.random.PRNGKey(1), "dropout": jax.random.PRNGKey(2)}, x, train=False)
+    # jitted throughout: op by op, the initialisation and the forward passes take several times longer
+    v = jax.jit(lambda k, x: model.init(k, x, train=False))({"params": jax.random.PRNGKey(1),
+                                                               "dropout": jax.random.PRNGKey(2)}, x)
     out = jax.jit(lambda v, x: model.apply(v, x, train=False))(v, x)
     assert out.shape == (3, 4) and bool(jnp.isfinite(out).all())
-    out_t, upd = model.apply(v, x, train=True, rngs={"dropout": jax.random.PRNGKey(3)}, mutable=["batch_stats"])
+    out_t, upd = jax.jit(lambda v, x, k: model.apply(v, x, train=True, rngs={"dropout": k},
+                                                     mutable=["batch_stats"]))(v, x, jax.random.PRNGKey(3))
     assert out_t.shape == (3, 4) and "batch_stats" in upd
     assert n_params(v["params"]) > 1000
 
 
 def test_eegnet_published_sizes_and_max_norm():
-    v = make_decoder("eegnet").init(jax.random.PRNGKey(0), jnp.zeros((1, 22, 1000)))["params"]
+    v = jax.jit(make_decoder("eegnet").init)(jax.random.PRNGKey(0), jnp.zeros((1, 22, 1000)))["params"]
     assert v["Conv_0"]["kernel"].shape == (1, 64, 1, 8)  # F1 = 8 temporal filters of 64 samples
     assert v["depthwise"]["kernel"].shape == (22, 8, 2)  # D = 2 spatial filters per temporal filter
     assert v["Conv_2"]["kernel"].shape == (1, 1, 16, 16)  # F2 = 16 pointwise
@@ -46,7 +49,8 @@ def test_gradient_matches_finite_differences(name):
         x = jax.random.normal(jax.random.PRNGKey(0), (2, 22, 300), jnp.float64)
         y = jnp.array([1, 3])
         model = make_decoder(name, dropout=0.0, **({"lstm_dtype": jnp.float64} if name == "cnn_lstm" else {}))
-        v = jax.tree.map(lambda a: a.astype(jnp.float64), model.init(jax.random.PRNGKey(1), x, train=False))
+        v = jax.tree.map(lambda a: a.astype(jnp.float64),
+                         jax.jit(lambda k, x: model.init(k, x, train=False))(jax.random.PRNGKey(1), x))
 
         @jax.jit  # one program each for the loss and its gradient; op by op, ASTGCN took ~100 s on 2 cores
         def loss(p):
