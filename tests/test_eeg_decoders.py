@@ -20,7 +20,7 @@ from tasks import eeg_synth
 def test_decoder_shapes_train_and_eval(name):
     x = jax.random.normal(jax.random.PRNGKey(0), (3, 22, 500))
     model = make_decoder(name)
-    # jitted throughout: op by op, the initialisation and the forward passes take several times longer
+    # jitted throughout: op by op, the initialisation and the forward passes take longer
     v = jax.jit(lambda k, x: model.init(k, x, train=False))({"params": jax.random.PRNGKey(1),
                                                                "dropout": jax.random.PRNGKey(2)}, x)
     out = jax.jit(lambda v, x: model.apply(v, x, train=False))(v, x)
