@@ -34,3 +34,18 @@ def central_fd(f, x, eps):
         e.flat[i] = eps[i] if np.ndim(eps) else eps
         g.flat[i] = (float(f(x + e)) - float(f(x - e))) / (2 * e.flat[i])
     return g
+
+
+def jacfwd_and_fd(loss, x0, eps):
+    """Forward-mode gradient (n,) of scalar `loss` at the flat float32 array x0 (n,) and its central finite
+    differences, both from one compiled program: the jvp over the n basis tangents returns the primal too, so
+    the 2n finite-difference evaluations reuse the gradient's program instead of compiling `loss` again."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    basis = jnp.eye(np.size(x0), dtype=jnp.float32)
+    value_and_jac = jax.jit(lambda x: jax.vmap(lambda t: jax.jvp(loss, (x,), (t,)))(basis))
+    grad = np.asarray(value_and_jac(jnp.asarray(x0, jnp.float32))[1])
+    fd = central_fd(lambda x: value_and_jac(jnp.asarray(x, jnp.float32))[0][0], x0, eps)
+    return grad, fd

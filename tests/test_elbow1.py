@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.signal
-from conftest import central_fd, robot_for
+from conftest import jacfwd_and_fd, robot_for
 
 from mjx_models import elbow1 as E
 
@@ -89,8 +89,6 @@ def test_admittance_control_is_more_transparent_than_none(robot):
 
 
 def test_admittance_gradient_matches_finite_differences(robot):
-    loss = jax.jit(lambda p: _transparency(robot, p, 1.0, 0.0, 300))
     p0 = np.array([0.1, 0.01], np.float32)
-    grad = np.asarray(jax.jit(jax.jacfwd(lambda p: _transparency(robot, p, 1.0, 0.0, 300)))(jnp.asarray(p0)))
-    fd = central_fd(lambda x: loss(jnp.asarray(x, jnp.float32)), p0, eps=np.array([0.01, 0.005]))
+    grad, fd = jacfwd_and_fd(lambda p: _transparency(robot, p, 1.0, 0.0, 300), p0, eps=np.array([0.01, 0.005]))
     np.testing.assert_allclose(grad, fd, rtol=0.03, atol=0.01 * np.abs(fd).max())

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import central_fd, robot_for
+from conftest import jacfwd_and_fd, robot_for
 
 from mjx_models import exo3
 
@@ -124,8 +124,6 @@ def test_pd_gain_gradient_matches_finite_differences(robot):
         return jnp.mean(jax.lax.scan(body, s, None, length=100)[1])
 
     p0 = np.array([32.0, 32.0, 32.0, 4.5, 4.5, 4.5], np.float32)
-    grad = np.asarray(jax.jit(jax.jacfwd(loss))(jnp.asarray(p0)))
-    loss_j = jax.jit(loss)
-    fd = central_fd(lambda x: loss_j(jnp.asarray(x, jnp.float32)), p0, eps=0.02 * p0)
+    grad, fd = jacfwd_and_fd(loss, p0, eps=0.02 * p0)
     np.testing.assert_allclose(grad, fd, rtol=0.02, atol=1e-3 * np.abs(fd).max())
     assert np.all(grad[:3] < 0), "stiffer gains reduce a reach's tracking error"

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import central_fd, robot_for
+from conftest import jacfwd_and_fd, robot_for
 
 from mjx_models import fes_elbow as F
 
@@ -74,8 +74,6 @@ def test_pulse_width_gradient_matches_finite_differences(robot):
         return jnp.mean(jax.lax.scan(body, s, None, length=30)[1])
 
     p0 = np.array([120.0, 220.0], np.float32)
-    grad = np.asarray(jax.jit(jax.jacfwd(loss))(jnp.asarray(p0)))
-    lj = jax.jit(loss)
-    fd = central_fd(lambda x: lj(jnp.asarray(x, jnp.float32)), p0, eps=2.0)
+    grad, fd = jacfwd_and_fd(loss, p0, eps=2.0)
     np.testing.assert_allclose(grad, fd, rtol=0.02)
     assert grad[0] < 0 < grad[1]

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import central_fd, robot_for
+from conftest import jacfwd_and_fd, robot_for
 
 from learners import tune as TU
 from mjx_models import elbow1 as E
@@ -86,9 +86,7 @@ def test_transparency_gradient_matches_finite_differences(elbow):
     cond = {"payload_kg": jnp.float32(1.1), "control_on": jnp.float32(1.0)}
     obj = _elbow_obj(elbow)
     raw = np.array([np.log(np.expm1(0.2)), np.log(np.expm1(0.05)), 0.5], np.float32)
-    grad = np.asarray(jax.jit(jax.jacfwd(lambda r: obj(r, cond)[0]))(jnp.asarray(raw)))
-    loss = jax.jit(lambda r: obj(r, cond)[0])
-    fd = central_fd(lambda x: loss(jnp.asarray(x, jnp.float32)), raw, eps=np.array([0.02, 0.02, 0.02]))
+    grad, fd = jacfwd_and_fd(lambda r: obj(r, cond)[0], raw, eps=np.array([0.02, 0.02, 0.02]))
     np.testing.assert_allclose(grad, fd, rtol=0.05, atol=0.02 * np.abs(fd).max())
 
 
@@ -129,10 +127,7 @@ def test_pd_gain_gradient_matches_finite_differences():
         q, q_ref = S.rollout(robot, X.PDGains(kp=32.0 * jnp.exp(v[:3]), kd=4.5 * jnp.exp(v[3:])), cond, p)
         return S.objective(q, q_ref, robot.dt, p)[0]
 
-    v0 = np.zeros(6, np.float32)
-    grad = np.asarray(jax.jit(jax.jacfwd(loss))(jnp.asarray(v0)))
-    f = jax.jit(loss)
-    fd = central_fd(lambda x: f(jnp.asarray(x, jnp.float32)), v0, eps=0.02)
+    grad, fd = jacfwd_and_fd(loss, np.zeros(6, np.float32), eps=0.02)
     np.testing.assert_allclose(grad, fd, rtol=0.05, atol=0.02 * np.abs(fd).max())
 
 
