@@ -1,7 +1,5 @@
 """The simulated 112-task myoelectric dataset (small config): structure, physiology, splits, determinism."""
 
-import dataclasses
-
 import jax
 import myo_gap
 import numpy as np
@@ -85,13 +83,14 @@ def test_scenario_splits_are_disjoint_where_they_must_be(ds):
         myo.scenario_split(ds, "new_planets")
 
 
-def test_deterministic_from_the_key():
-    """The same key gives the same signals; another key gives other users (sampled as make_dataset does)."""
-    cfg = dataclasses.replace(myo.small_config(), n_users=1, n_reps=1, n_sessions=1)
-    a = myo.make_dataset(cfg, jax.random.PRNGKey(5))
-    b = myo.make_dataset(cfg, jax.random.PRNGKey(5))
-    np.testing.assert_array_equal(np.asarray(a.tasks.signals), np.asarray(b.tasks.signals))
-    assert a.users == myo.sample_users(jax.random.PRNGKey(5), 1) != myo.sample_users(jax.random.PRNGKey(6), 1)
+def test_deterministic_from_the_key(ds):
+    """The same key gives the same signals; another key gives other users (sampled as make_dataset does).
+    The rebuild has the fixture's shapes, so it reuses the fixture's compiled simulation."""
+    b = myo.make_dataset(myo.small_config(), jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(np.asarray(ds.tasks.signals), np.asarray(b.tasks.signals))
+    np.testing.assert_array_equal(np.asarray(ds.tasks.targets), np.asarray(b.tasks.targets))
+    assert ds.users == b.users == myo.sample_users(jax.random.PRNGKey(0), 8) != myo.sample_users(
+        jax.random.PRNGKey(6), 8)
 
 
 def test_personalisation_matters_a_decoder_of_six_users_does_worse_on_new_users(ds):
