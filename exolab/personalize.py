@@ -149,13 +149,12 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
         "scratch": _pick(scratch_eval(params0), "after"),
     }
     maml_before = _pick(histories["maml"][-1], "before")
-    timing = _timing(maml, dec, jax.tree.map(lambda a: a[0], states["maml"].params), ts, split, st, key)
+    meta_params = jax.tree.map(lambda a: a[0], states["maml"].params)
+    adapted, timing = _adapt_and_time(maml, dec, meta_params, ts, split, st, key)
     results = {"meta": meta, "config": description, "final": final, "maml_before_adaptation": maml_before,
                "timing": timing, "histories": histories}
     _write_json(out / "results.json", results)
 
-    meta_params = jax.tree.map(lambda a: a[0], states["maml"].params)
-    adapted = _adapt_one(maml, meta_params, ts, split, st, key)
     export.save(out / "decoder", lambda w: dec.apply(adapted, (w - st[0][0]) / st[0][1]) * st[1][1] + st[1][0],
                 example, {"network": dec.describe(), "input_normalisation": {"mean": st[0][0], "std": st[0][1]},
                           "output": "future joint angles (T, D), de-normalised", "sample_hz": meta["sample_hz"],
@@ -189,18 +188,15 @@ def _one_shot(ts, split, st, key, maml):
     return normalise_episode(ep, *st)
 
 
-def _adapt_one(maml, params, ts, split, st, key):
-    ep = _one_shot(ts, split, st, key, maml)
-    return maml.adapt(params, ep.support_x[0], ep.support_y[0])[0]
-
-
-def _timing(maml, dec, params, ts, split, st, key) -> dict:
-    """Adaptation time (inner loop on one shot's support windows) and single-window inference latency, ms."""
+def _adapt_and_time(maml, dec, params, ts, split, st, key) -> tuple[Any, dict]:
+    """The meta-parameters adapted to one shot of the first test task, and the adaptation time (inner loop on
+    that shot's support windows) and single-window inference latency, ms: one compiled adaptation for both."""
     ep = _one_shot(ts, split, st, key, maml)
     adapt = jax.jit(lambda p, x, y: maml.adapt(p, x, y)[0])
     infer = jax.jit(lambda p, w: dec.apply(p, w))
     x, y, w = ep.support_x[0], ep.support_y[0], ep.query_x[0, 0]
     out = {}
+    adapted = adapt(params, x, y)
     for name, f, args in (("adaptation_ms", adapt, (params, x, y)), ("inference_ms", infer, (params, w))):
         jax.block_until_ready(f(*args))
         n, t = 0, time.perf_counter()
@@ -210,7 +206,7 @@ def _timing(maml, dec, params, ts, split, st, key) -> dict:
         out[name] = (time.perf_counter() - t) / n * 1e3
     out["support_windows"] = int(x.shape[0])
     out["device"] = jax.devices()[0].device_kind
-    return out
+    return adapted, out
 
 
 def _write_json(path: pathlib.Path, obj) -> None:

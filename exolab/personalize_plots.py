@@ -61,8 +61,9 @@ def prediction(dec, adapted, meta_params, ts, split, st, meta, path: pathlib.Pat
     dims = min(3, truth.shape[1])
     fig, axes = plt.subplots(dims, 1, figsize=(10, 2.4 * dims), sharex=True, squeeze=False)
     preds = {}
+    predict = jax.jit(jax.vmap(dec.apply, in_axes=(None, 0)))  # one program for both parameter sets
     for label, p in (("before adaptation", meta_params), ("MAML adapted (1 shot)", adapted)):
-        y = jax.jit(jax.vmap(lambda w, p=p: dec.apply(p, w)))(windows)[:, 0]  # (n_windows, D)
+        y = predict(p, windows)[:, 0]  # (n_windows, D)
         preds[label] = np.asarray(y) * st[1][1] + st[1][0]
     scale, unit = (180 / np.pi, "deg") if meta["targets_in_rad"] else (1.0, "")
     names = ("shoulder flexion", "shoulder abduction", "elbow flexion") if meta["targets_in_rad"] else \
