@@ -41,11 +41,12 @@ def _stack(trees):
     return jax.tree.map(lambda *a: jnp.stack([jnp.asarray(x) for x in a]), *trees)
 
 
-def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key, progress=None,
-                 checkpoints: pathlib.Path | None = None, description: dict | None = None) -> dict:
-    """MAML and the standalone model on `scenario` with `seeds` seeds; with `checkpoints` (a folder) each learner
-    checkpoints every evaluation and resumes from there (`description` identifies the run).
-    progress(epoch, total, record_or_None) counts both learners' epochs: total = 2 × mc.epochs."""
+def scenario_setup(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key, standalone_conv: str = "xla"):
+    """What both learners of a scenario train on: (ts, pools, norm, keys, params0, {"maml": .., "standalone": ..}).
+
+    Every array but ts has a leading seed axis S; seed s gets `scenario_split(..., seed=s)`, that split's
+    normalisation statistics, and its own initialisation. The standalone model's CNN uses `standalone_conv`.
+    """
     splits = [myo.scenario_split(ds, scenario, seed=s) for s in range(seeds)]
     pools = _stack(splits)
     norm = _stack([stats(ds.tasks, sp["train_tasks"], sp["train_shots"]) for sp in splits])
@@ -54,12 +55,21 @@ def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, ke
     keys = jax.random.split(jax.random.fold_in(key, 1), seeds)
     example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
     params0 = jax.vmap(lambda k: dec.init(k, example))(keys)
-    maml = make_maml(mc, decoder_predict(dec))
-    ev = make_evaluator(maml, ts, pools, norm, jax.random.fold_in(key, 2))
-    out = {}
     # one set of weights over a batch: nn.Conv beats the patch product there (Decoder.with_conv)
-    learners = (("maml", maml), ("standalone", make_pooled(mc, decoder_predict(dec.with_conv("xla")))))
-    for i, (name, learner) in enumerate(learners):
+    learners = {"maml": make_maml(mc, decoder_predict(dec)),
+                "standalone": make_pooled(mc, decoder_predict(dec.with_conv(standalone_conv)))}
+    return ts, pools, norm, keys, params0, learners
+
+
+def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key, progress=None,
+                 checkpoints: pathlib.Path | None = None, description: dict | None = None) -> dict:
+    """MAML and the standalone model on `scenario` with `seeds` seeds; with `checkpoints` (a folder) each learner
+    checkpoints every evaluation and resumes from there (`description` identifies the run).
+    progress(epoch, total, record_or_None) counts both learners' epochs: total = 2 × mc.epochs."""
+    ts, pools, norm, keys, params0, learners = scenario_setup(ds, scenario, decoder, mc, seeds, key)
+    ev = make_evaluator(learners["maml"], ts, pools, norm, jax.random.fold_in(key, 2))
+    out = {}
+    for i, (name, learner) in enumerate(learners.items()):
         step = None if progress is None else (lambda e, n, r, i=i: progress(i * n + e, 2 * n, r))
         ckpt = None if checkpoints is None else Checkpointer(checkpoints / scenario / name, every=mc.eval_every)
         try:

@@ -56,6 +56,12 @@ def make_grid_evaluator(grid, ts, pools, norm, key, targets_in_rad: bool = True)
     return evaluate
 
 
+def seed_step(learner) -> Callable:
+    """One outer epoch of every seed as one jitted call:
+    (state (S, ...), ts, train_tasks (S, n), train_shots (S, m), keys (S,), norm (S, ...)) -> (state, metrics)."""
+    return jax.jit(jax.vmap(learner.outer_step, in_axes=(0, None, 0, 0, 0, 0)))
+
+
 def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: int,
           evaluate: Callable | None = None, checkpointer: Checkpointer | None = None,
           description: dict | None = None, progress: Callable | None = None, mesh=None):
@@ -71,7 +77,7 @@ def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: i
     if checkpointer is not None and checkpointer.every % eval_every:
         raise ValueError(f"checkpoint interval {checkpointer.every} must be a multiple of eval_every {eval_every}")
     state = jax.vmap(learner.init)(params0)
-    step = jax.jit(jax.vmap(learner.outer_step, in_axes=(0, None, 0, 0, 0, 0)))
+    step = seed_step(learner)
     history: list[dict] = []
     start = 0
     if checkpointer is not None and checkpointer.latest() is not None:
