@@ -63,7 +63,7 @@ def main() -> None:
     variants = [("maml", None)] + [("standalone", c) for c in a.conv.split(",")]
     for name, conv in variants:
         ts, pools, norm, keys, params0, learners = scenario_setup(ds, a.scenario, a.decoder, mc, a.seeds, key,
-                                                                  standalone_conv=conv or "xla")
+                                                                  standalone_conv=conv)
         r = measure(learners[name], ts, pools, norm, keys, params0, a.epochs)
         label = name if conv is None else f"{name}, conv {conv}"
         print(f"| {label} | {r['compile_s']:.1f} | {r['temp_gib']:.2f} | {r['args_gib']:.2f} | {r['out_gib']:.2f} | "

@@ -27,7 +27,7 @@ from learners import export
 from learners.checkpoint import Checkpointer
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.meta_train import make_evaluator, train
-from learners.networks.decoders import make_decoder
+from learners.networks.decoders import make_decoder, pooled_conv
 from learners.pooled import make_pooled
 from tasks import myo
 from tasks.taskset import stats
@@ -124,8 +124,7 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
     description = {"decoder": dec.describe(), "maml": dataclasses.asdict(mc), "data": cfg.data, "seeds": S}
 
     histories, states = {}, {}
-    # one set of weights over a batch: nn.Conv beats the patch product there (Decoder.with_conv)
-    pooled = make_pooled(mc, decoder_predict(dec.with_conv("xla")), lr=cfg.pooled_lr)
+    pooled = make_pooled(mc, decoder_predict(dec.with_conv(pooled_conv(S))), lr=cfg.pooled_lr)
     for name, learner in (("maml", maml), ("pooled", pooled)):
         ckpt = Checkpointer(out / "checkpoints" / name, every=mc.eval_every)
         bar = progress_factory(name, mc.epochs) if progress_factory else None

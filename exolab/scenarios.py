@@ -29,7 +29,7 @@ from learners.checkpoint import Checkpointer
 from learners.export import atomic_write
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.meta_train import make_evaluator, train
-from learners.networks.decoders import make_decoder
+from learners.networks.decoders import make_decoder, pooled_conv
 from learners.pooled import make_pooled
 from tasks import myo
 from tasks.taskset import stats
@@ -41,11 +41,13 @@ def _stack(trees):
     return jax.tree.map(lambda *a: jnp.stack([jnp.asarray(x) for x in a]), *trees)
 
 
-def scenario_setup(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key, standalone_conv: str = "xla"):
+def scenario_setup(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key,
+                   standalone_conv: str | None = None):
     """What both learners of a scenario train on: (ts, pools, norm, keys, params0, {"maml": .., "standalone": ..}).
 
     Every array but ts has a leading seed axis S; seed s gets `scenario_split(..., seed=s)`, that split's
-    normalisation statistics, and its own initialisation. The standalone model's CNN uses `standalone_conv`.
+    normalisation statistics, and its own initialisation. The standalone model's CNN uses `standalone_conv`
+    (default: `pooled_conv(seeds)`).
     """
     splits = [myo.scenario_split(ds, scenario, seed=s) for s in range(seeds)]
     pools = _stack(splits)
@@ -55,9 +57,8 @@ def scenario_setup(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, 
     keys = jax.random.split(jax.random.fold_in(key, 1), seeds)
     example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
     params0 = jax.vmap(lambda k: dec.init(k, example))(keys)
-    # one set of weights over a batch: nn.Conv beats the patch product there (Decoder.with_conv)
-    learners = {"maml": make_maml(mc, decoder_predict(dec)),
-                "standalone": make_pooled(mc, decoder_predict(dec.with_conv(standalone_conv)))}
+    standalone = dec.with_conv(standalone_conv or pooled_conv(seeds))
+    learners = {"maml": make_maml(mc, decoder_predict(dec)), "standalone": make_pooled(mc, decoder_predict(standalone))}
     return ts, pools, norm, keys, params0, learners
 
 

@@ -241,7 +241,8 @@ class Decoder:
         """The same function and parameter tree with the CNN encoder's convolutions as `conv` (no-op without one).
 
         Pick per use: "patches" pays off where each example has its own weights (MAML's vmapped tasks), nn.Conv
-        ("xla") where one set of weights runs over a batch (conventional training, bulk inference)."""
+        ("xla") where one set of weights runs over a batch (conventional training, bulk inference; see
+        `pooled_conv` for several seeds' weights vmapped together)."""
         if self.name not in CONVOLUTIONAL or self.hparams.get("conv", "xla") == conv:
             return self
         return make_decoder(self.name, self.horizon, self.out_dim, **(self.hparams | {"conv": conv}))
@@ -260,6 +261,17 @@ def default_conv() -> str:
     patch product made the attention CNN-LSTM's vmapped MAML epoch several times faster; untimed on a GPU.
     """
     return "patches" if jax.default_backend() == "cpu" else "xla"
+
+
+def pooled_conv(weight_sets: int) -> str:
+    """`conv` for conventional (pooled) training of `weight_sets` parameter sets vmapped together (seeds).
+
+    One set: nn.Conv ("xla"), one set of weights over the whole batch. Several: each has its own weights, which
+    makes XLA's convolutions grouped ones, and the backend's `default_conv()` applies. On the 2-core CPU
+    (`benchmarks/scenario_memory.py --seeds 1|2|5`, README) nn.Conv was faster for 1 seed, the patch product
+    for 2 and 5.
+    """
+    return "xla" if weight_sets == 1 else default_conv()
 
 
 def default_unroll() -> int:
