@@ -183,7 +183,8 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     try:
-        scenarios.run(pathlib.Path(args.out), decoder, mc, args.seeds, args.small, chosen, bar_factory=_Bar)
+        scenarios.run(pathlib.Path(args.out), decoder, mc, args.seeds, args.small, chosen, bar_factory=_Bar,
+                      outer_decay=args.outer_decay)
     except ValueError as e:  # a folder holding another run's results or checkpoints
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -429,6 +430,9 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--epochs", type=int, default=4000, help="outer epochs (default: 4000)")
     sc.add_argument("--eval-every", type=int, help="epochs between evaluations (default: epochs/10)")
     sc.add_argument("--windows", type=int, default=16, help="windows drawn per repetition (default: 16)")
+    sc.add_argument("--outer-decay", choices=("constant", "cosine"), default="constant",
+                    help="MAML's outer learning rate over the epochs: constant (the study's; default) or cosine "
+                    "decay to a tenth")
     sc.add_argument("--small", action="store_true", help="the quick simulated dataset")
     sc.add_argument("--out", default="runs/scenarios", help="output folder (default: %(default)s)")
     sc.set_defaults(fn=cmd_scenarios)

@@ -27,7 +27,7 @@ import scipy.stats
 
 from learners.checkpoint import Checkpointer
 from learners.export import atomic_write
-from learners.maml import MAMLConfig, decoder_predict, make_maml
+from learners.maml import MAMLConfig, decoder_predict, make_maml, outer_adam
 from learners.meta_train import make_evaluator, train
 from learners.networks.decoders import make_decoder, pooled_conv
 from learners.pooled import make_pooled
@@ -42,12 +42,12 @@ def _stack(trees):
 
 
 def scenario_setup(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key,
-                   standalone_conv: str | None = None):
+                   standalone_conv: str | None = None, outer_decay: str = "constant"):
     """What both learners of a scenario train on: (ts, pools, norm, keys, params0, {"maml": .., "standalone": ..}).
 
     Every array but ts has a leading seed axis S; seed s gets `scenario_split(..., seed=s)`, that split's
     normalisation statistics, and its own initialisation. The standalone model's CNN uses `standalone_conv`
-    (default: `pooled_conv(seeds)`).
+    (default: `pooled_conv(seeds)`); MAML's outer learning rate follows `outer_decay` (`outer_adam`).
     """
     splits = [myo.scenario_split(ds, scenario, seed=s) for s in range(seeds)]
     pools = _stack(splits)
@@ -58,16 +58,19 @@ def scenario_setup(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, 
     example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
     params0 = jax.vmap(lambda k: dec.init(k, example))(keys)
     standalone = dec.with_conv(standalone_conv or pooled_conv(seeds))
-    learners = {"maml": make_maml(mc, decoder_predict(dec)), "standalone": make_pooled(mc, decoder_predict(standalone))}
+    learners = {"maml": make_maml(mc, decoder_predict(dec), outer_opt=outer_adam(mc, outer_decay)),
+                "standalone": make_pooled(mc, decoder_predict(standalone))}
     return ts, pools, norm, keys, params0, learners
 
 
 def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key, progress=None,
-                 checkpoints: pathlib.Path | None = None, description: dict | None = None) -> dict:
+                 checkpoints: pathlib.Path | None = None, description: dict | None = None,
+                 outer_decay: str = "constant") -> dict:
     """MAML and the standalone model on `scenario` with `seeds` seeds; with `checkpoints` (a folder) each learner
     checkpoints every evaluation and resumes from there (`description` identifies the run).
     progress(epoch, total, record_or_None) counts both learners' epochs: total = 2 × mc.epochs."""
-    ts, pools, norm, keys, params0, learners = scenario_setup(ds, scenario, decoder, mc, seeds, key)
+    ts, pools, norm, keys, params0, learners = scenario_setup(ds, scenario, decoder, mc, seeds, key,
+                                                              outer_decay=outer_decay)
     ev = make_evaluator(learners["maml"], ts, pools, norm, jax.random.fold_in(key, 2))
     out = {}
     for i, (name, learner) in enumerate(learners.items()):
@@ -151,13 +154,17 @@ def write_outputs(out: pathlib.Path, results: dict, seeds: int) -> None:
 
 
 def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool, scenarios=myo.SCENARIOS,
-        key=None, log=print, bar_factory=None, dataset=None) -> dict:
+        key=None, log=print, bar_factory=None, dataset=None, outer_decay: str = "constant") -> dict:
     """All `scenarios` into `out`, resuming a stopped run of the same settings (see the module docstring).
-    `dataset` replaces the simulated one (then `small` only names it in the run's description)."""
+    `dataset` replaces the simulated one (then `small` only names it in the run's description); `outer_decay`
+    is MAML's outer learning-rate schedule (`learners.maml.outer_adam`)."""
+    outer_adam(mc, outer_decay)  # a bad name fails before any work
     out.mkdir(parents=True, exist_ok=True)
     key = jax.random.PRNGKey(0) if key is None else key
     description = {"decoder": decoder, "maml": dataclasses.asdict(mc), "seeds": seeds,
                    "data": "small" if small else "full", "key": np.asarray(jax.random.key_data(key)).tolist()}
+    if outer_decay != "constant":  # named only when set, so runs saved before the option still resume
+        description["outer_decay"] = outer_decay
     done_dir = out / "scenarios"
     results, todo = {}, []
     for sc in scenarios:
@@ -179,7 +186,8 @@ def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool
         bar = bar_factory(sc, 2 * mc.epochs) if bar_factory else None
         progress = (lambda e, n, r, bar=bar: bar.update(e, r)) if bar else None
         try:
-            results[sc] = run_scenario(ds, sc, decoder, mc, seeds, key, progress, out / "checkpoints", description)
+            results[sc] = run_scenario(ds, sc, decoder, mc, seeds, key, progress, out / "checkpoints", description,
+                                       outer_decay)
         finally:
             if bar:
                 bar.close()

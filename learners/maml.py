@@ -195,11 +195,25 @@ def make_maml(config: MAMLConfig, predict: Callable, loss: Callable = mse,
               outer_opt: optax.GradientTransformation | None = None) -> MAML:
     """MAML for any `predict(params, x (B, W, C)) -> (B, T, D)` and `loss(pred, y) -> scalar`.
 
-    inner_opt defaults to the config's inner optimiser (SGD or Adam at inner_lr); outer_opt to Adam at outer_lr.
+    inner_opt defaults to the config's inner optimiser (SGD or Adam at inner_lr); outer_opt to Adam at outer_lr
+    (`outer_adam(config)`).
     """
     inner_opt = inner_opt or _INNER[config.inner_optimizer](config.inner_lr)
-    outer_opt = outer_opt or optax.adam(config.outer_lr)
+    outer_opt = outer_opt or outer_adam(config)
     return MAML(config, predict, loss, inner_opt, outer_opt)
+
+
+OUTER_DECAYS = ("constant", "cosine")
+
+
+def outer_adam(config: MAMLConfig, decay: str = "constant") -> optax.GradientTransformation:
+    """The outer optimiser: Adam at config.outer_lr, constant (the study's) or, with decay="cosine", cosine-decayed
+    to a tenth of it over config.epochs outer epochs."""
+    if decay == "constant":
+        return optax.adam(config.outer_lr)
+    if decay == "cosine":
+        return optax.adam(optax.cosine_decay_schedule(config.outer_lr, config.epochs, alpha=0.1))
+    raise ValueError(f"outer learning-rate decay must be one of {', '.join(OUTER_DECAYS)}, got {decay!r}")
 
 
 def decoder_predict(decoder) -> Callable:

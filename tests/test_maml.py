@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from learners.checkpoint import Checkpointer
-from learners.maml import MAMLConfig, make_maml
+from learners.maml import MAMLConfig, make_maml, outer_adam
 from learners.meta_train import make_evaluator, train
 from learners.pooled import make_pooled
 from tasks.taskset import from_streams, sample_episode
@@ -134,6 +134,27 @@ def test_killed_run_resumes_to_the_uninterrupted_result(ts, tmp_path):
     with pytest.raises(ValueError, match="different run"):
         train(maml, p0, ts, pools, norm, keys, epochs=8, checkpointer=ck, **(kw | {"description": {"run": "b"}}))
     ck.close()
+
+
+def test_outer_adam_is_constant_by_default_and_cosine_decays_to_a_tenth():
+    """Adam's step on a constant gradient is about the learning rate: the study's stays at outer_lr, the cosine
+    schedule ends at a tenth of it after `epochs` steps."""
+    cfg = MAMLConfig(outer_lr=0.01, epochs=50)
+    g, p = {"w": jnp.ones(3)}, {"w": jnp.zeros(3)}
+
+    def steps(opt):
+        s = opt.init(p)
+        sizes = []
+        for _ in range(cfg.epochs + 1):
+            u, s = opt.update(g, s, p)
+            sizes.append(float(-u["w"][0]))
+        return np.asarray(sizes)
+
+    const, cos = steps(outer_adam(cfg)), steps(outer_adam(cfg, "cosine"))
+    np.testing.assert_allclose(const, 0.01, rtol=1e-3)
+    np.testing.assert_allclose(cos[[0, 25, 50]], [0.01, 0.0055, 0.001], rtol=1e-3)
+    with pytest.raises(ValueError, match="must be one of constant, cosine"):
+        outer_adam(cfg, "step")
 
 
 def test_bad_configs_are_rejected_with_clear_errors(ts):

@@ -68,3 +68,7 @@ def test_killed_run_resumes_to_the_uninterrupted_result_and_finished_scenarios_a
     assert again["new_users"]["maml"] == resumed["new_users"]["maml"]
     with pytest.raises(ValueError, match="different run .seeds: 2 there, 3 here"):
         scenarios.run(tmp_path / "killed", **(kw | {"seeds": 3}))
+    with pytest.raises(ValueError, match="different run .outer_decay: None there, cosine here"):
+        scenarios.run(tmp_path / "killed", **kw, outer_decay="cosine")
+    with pytest.raises(ValueError, match="outer learning-rate decay must be one of constant, cosine"):
+        scenarios.run(tmp_path / "killed", **kw, outer_decay="step")
