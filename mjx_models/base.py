@@ -114,11 +114,9 @@ class MjxRobot:
         return data.sensordata[..., adr : adr + dim]
 
     def make_data(self, model: mjx.Model, qpos: jax.Array | None = None) -> mjx.Data:
-        """Fresh MJX data at `qpos` (default qpos0), forward-propagated so sensors are valid."""
-        data = mjx.make_data(model)
-        if qpos is not None:
-            data = data.replace(qpos=jnp.asarray(qpos, data.qpos.dtype))
-        return mjx.forward(model, data)
+        """Fresh MJX data at `qpos` (default qpos0), forward-propagated so sensors are valid. One compiled
+        program even when called outside `jit` (run eagerly, MJX's forward pass dispatches hundreds of ops)."""
+        return _forward_data(model, qpos)
 
     def substep(self, model: mjx.Model, data: mjx.Data, ctrl_fn) -> mjx.Data:
         """Run `n_substeps` physics steps; `ctrl_fn(data) -> (ctrl, qfrc_applied)` each substep."""
@@ -170,3 +168,11 @@ class MjxRobot:
         bad = ~jnp.all(jnp.isfinite(data.qpos)) | ~jnp.all(jnp.isfinite(data.qvel))
         bad = bad | jnp.any(jnp.abs(data.qvel) > 1e3)
         return bad.astype(jnp.float32)
+
+
+@jax.jit
+def _forward_data(model: mjx.Model, qpos: jax.Array | None) -> mjx.Data:
+    data = mjx.make_data(model)
+    if qpos is not None:
+        data = data.replace(qpos=jnp.asarray(qpos, data.qpos.dtype))
+    return mjx.forward(model, data)
