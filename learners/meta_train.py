@@ -28,7 +28,7 @@ def make_evaluator(maml: MAML, ts, pools, norm, key, targets_in_rad: bool = True
     radians also test/before_rmse_deg, test/after_rmse_deg. The same test episode (key) at every call.
     """
 
-    def one(params, test_tasks, test_shots, norm, ts):
+    def one(params, test_tasks, test_shots, norm, ts, key):
         r = maml.evaluate(params, ts, test_tasks, key, test_shots, norm=norm)
         out = {"test/before": r["before"].mean(), "test/after": r["after"].mean()}
         if targets_in_rad:
@@ -37,9 +37,9 @@ def make_evaluator(maml: MAML, ts, pools, norm, key, targets_in_rad: bool = True
             out["test/after_rmse_deg"] = rmse_deg(r["after_per_dim"].mean(0), std)
         return out
 
-    f = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None)))
+    f = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None, None)))  # the key an argument: one program for any key
     return lambda params: {k: np.asarray(v).tolist() for k, v in
-                           f(params, pools["test_tasks"], pools["test_shots"], norm, ts).items()}
+                           f(params, pools["test_tasks"], pools["test_shots"], norm, ts, key).items()}
 
 
 def make_grid_evaluator(grid, ts, pools, norm, key, targets_in_rad: bool = True) -> Callable:
