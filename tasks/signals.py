@@ -11,6 +11,8 @@ samples (~16 ms).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.signal
 from jax import lax, vmap
@@ -26,14 +28,20 @@ def bandpass_sos(fs: float, lo: float = 20.0, hi: float = 450.0, order: int = 4)
     """Butterworth band-pass as second-order sections (the study's EMG 20–450 Hz)."""
     if not 0 < lo < hi < fs / 2:
         raise ValueError(f"band {lo}–{hi} Hz must lie inside (0, fs/2 = {fs / 2:.1f} Hz)")
-    return scipy.signal.butter(order, [lo, hi], btype="bandpass", fs=fs, output="sos")
+    return _butter(order, (lo, hi), "bandpass", fs).copy()
 
 
 def lowpass_sos(fs: float, cutoff: float, order: int = 4) -> np.ndarray:
     """Butterworth low-pass as second-order sections."""
     if not 0 < cutoff < fs / 2:
         raise ValueError(f"cutoff {cutoff} Hz must lie inside (0, fs/2 = {fs / 2:.1f} Hz)")
-    return scipy.signal.butter(order, cutoff, btype="lowpass", fs=fs, output="sos")
+    return _butter(order, cutoff, "lowpass", fs).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _butter(order: int, cutoff, btype: str, fs: float) -> np.ndarray:
+    """scipy's Butterworth design, cached: the dataset generator asks for the same few filters thousands of times."""
+    return scipy.signal.butter(order, cutoff, btype=btype, fs=fs, output="sos")
 
 
 def emg_envelope(raw: np.ndarray, fs: float = EMG_HZ, band=(20.0, 450.0), envelope_hz: float = 5.0) -> np.ndarray:
