@@ -1,6 +1,5 @@
 """Every robot: jitted reset/step, vmapped over a batch, shapes, no NaN, no retracing."""
 
-import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -50,21 +49,19 @@ def test_reset_step_batched_shapes_and_finite(any_robot):
     assert final.obs.dtype == jnp.float32
 
 
-def test_step_does_not_retrace(any_robot):
+def test_step_keeps_the_state_type_so_jit_never_retraces(any_robot):
+    """jit retraces when an argument's tree structure, shape, dtype or weak type changes; a step whose output
+    state differs from its input in any of them would recompile every control tick. Checked on the traced
+    types (jax.eval_shape), so no program is compiled here: the batched rollout above runs the step."""
     robot = any_robot
-    chex.clear_trace_counter()
-    s = jax.jit(robot.reset)(jax.random.PRNGKey(1))
-
-    @jax.jit
-    @chex.assert_max_traces(n=1)
-    def step(s, a):
-        return robot.step(s, a)
-
-    a = jnp.zeros(robot.action_size, jnp.float32)
-    s = step(s, a)
-    s = step(s, a + 0.1)
-    s = step(s, a + 0.2)
-    assert np.all(np.isfinite(s.obs))
+    s0 = jax.eval_shape(robot.reset, jax.random.PRNGKey(1))
+    a = jax.ShapeDtypeStruct((robot.action_size,), jnp.float32)
+    s1 = jax.eval_shape(robot.step, s0, a)
+    s2 = jax.eval_shape(robot.step, s1, a)
+    kind = lambda x: (x.shape, x.dtype, x.weak_type)  # noqa: E731
+    for s in (s1, s2):
+        assert jax.tree.structure(s) == jax.tree.structure(s0)
+        assert jax.tree.map(kind, s) == jax.tree.map(kind, s0), robot.name
 
 
 def test_sensors_are_named():
