@@ -1,19 +1,25 @@
-"""Every notebook in notebooks/ executes top to bottom (they are kept small for CI; the per-cell timeout only
-catches a hung kernel: a loaded 2-core machine runs the personalisation notebook's training cell in > 300 s)."""
+"""Every notebook in notebooks/ executes top to bottom (they are kept small for CI).
 
-import pathlib
+A notebook that compiles the same programs as a test module runs at the end of that module instead, so the
+JAX persistent compilation cache (`make test`) serves it what the module compiled: both run on one pytest
+worker, in order (`--dist loadscope`).
+"""
 
-import nbformat
 import pytest
-from nbclient import NotebookClient
+from notebook_run import NOTEBOOKS, errors
 
-NOTEBOOKS = sorted((pathlib.Path(__file__).parents[1] / "notebooks").glob("*.ipynb"))
+RUN_BESIDE = {"01_personalisation": "tests/test_personalize.py"}
+HERE = [p for p in NOTEBOOKS if p.stem not in RUN_BESIDE]
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+@pytest.mark.parametrize("path", HERE, ids=[p.stem for p in HERE])
 def test_notebook_executes(path):
-    nb = nbformat.read(path, as_version=4)
-    root = str(path.parents[1])  # run from the repository root so the packages import
-    NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": root}}).execute()
-    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
-    assert not errors
+    assert not errors(path)
+
+
+def test_every_notebook_runs_somewhere():
+    from notebook_run import ROOT
+
+    assert {p.stem for p in NOTEBOOKS} == {p.stem for p in HERE} | set(RUN_BESIDE)
+    for stem, module in RUN_BESIDE.items():
+        assert stem in (ROOT / module).read_text(), f"{module} does not run notebook {stem}"

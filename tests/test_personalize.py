@@ -77,3 +77,11 @@ def test_ninapro_protocol_runs_on_the_real_files(tmp_path):
     assert r["meta"]["source"].startswith("NinaPro") and not r["meta"]["targets_in_rad"]
     assert all(np.isfinite(v["mse"][0]) and "rmse_deg" not in v for v in r["final"].values())
     assert export.load(tmp_path / "decoder").manifest["input"]["shape"] == ["batch", 25, 10]
+
+
+def test_personalisation_notebook_executes(run_dir):
+    """notebooks/01 last in this module (run_dir first): its dataset, meta-training epoch and evaluator have the
+    shapes of the tiny run above, so the persistent compilation cache serves them (tests/test_notebooks.py)."""
+    from notebook_run import ROOT, errors
+
+    assert not errors(ROOT / "notebooks" / "01_personalisation.ipynb")
