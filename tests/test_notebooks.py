@@ -6,7 +6,7 @@ worker, in order (`--dist loadscope`).
 """
 
 import pytest
-from notebook_run import NOTEBOOKS, errors
+from notebook_run import NOTEBOOKS, ROOT, errors
 
 RUN_BESIDE = {"01_personalisation": "tests/test_personalize.py"}
 HERE = [p for p in NOTEBOOKS if p.stem not in RUN_BESIDE]
@@ -18,8 +18,6 @@ def test_notebook_executes(path):
 
 
 def test_every_notebook_runs_somewhere():
-    from notebook_run import ROOT
-
     assert {p.stem for p in NOTEBOOKS} == {p.stem for p in HERE} | set(RUN_BESIDE)
     for stem, module in RUN_BESIDE.items():
         assert stem in (ROOT / module).read_text(), f"{module} does not run notebook {stem}"
