@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from notebook_run import ROOT, errors
 
 from exolab import cli, personalize
 from learners import export
@@ -82,6 +83,4 @@ def test_ninapro_protocol_runs_on_the_real_files(tmp_path):
 def test_personalisation_notebook_executes(run_dir):
     """notebooks/01 last in this module (run_dir first): its dataset, meta-training epoch and evaluator have the
     shapes of the tiny run above, so the persistent compilation cache serves them (tests/test_notebooks.py)."""
-    from notebook_run import ROOT, errors
-
     assert not errors(ROOT / "notebooks" / "01_personalisation.ipynb")
