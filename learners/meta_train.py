@@ -19,6 +19,7 @@ import numpy as np
 
 from learners.checkpoint import Checkpointer
 from learners.maml import MAML, rmse_deg
+from learners.memory import check_fits
 
 
 def make_evaluator(maml: MAML, ts, pools, norm, key, targets_in_rad: bool = True) -> Callable:
@@ -72,6 +73,8 @@ def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: i
     holds a checkpoint of the same `description` resumes from it; a different description is an error.
     progress(epoch, epochs, record_or_None) is called after every epoch. `mesh` (a
     `learners.sharding.device_mesh`) splits the S seeds over its devices (S must divide by their number).
+    The step is compiled before the first epoch runs: a MemoryError says so when it cannot fit its device
+    (`learners.memory.check_fits`).
     """
     description = description or {}
     if checkpointer is not None and checkpointer.every % eval_every:
@@ -90,6 +93,10 @@ def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: i
 
         state, pools, norm, keys = shard_batch((state, pools, norm, keys), mesh)
         ts = jax.device_put(ts, replicated(mesh))
+    if start < epochs:  # compiled ahead so that a program too large for the device fails here, not mid-run
+        args = (state, ts, pools["train_tasks"], pools["train_shots"], keys, norm)
+        check_fits(step.lower(*args).compile(), next(iter(jax.tree.leaves(state)[0].devices())),
+                   f"one outer epoch of {type(learner).__name__} ({keys.shape[0]} seeds)")
     acc, n_acc = None, 0
     for epoch in range(start, epochs):
         epoch_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, epoch)

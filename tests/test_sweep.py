@@ -5,6 +5,7 @@ import json
 import numpy as np
 
 from exolab import cli, personalize, sweep
+from learners import memory
 from learners.maml import MAMLConfig
 from tasks.taskset import from_streams
 
@@ -53,6 +54,19 @@ def test_sweep_writes_table_marks_impossible_configs_and_skips_done(tmp_path, mo
     row = (tmp_path / "grouped" / "results.csv").read_text().splitlines()[1].split(",")
     assert row[10] == "bilstm_2way_1shot;bilstm_2way_2shot" and csv[1].split(",")[10] == ""  # shared wall_s
 
+
+def test_a_configuration_too_large_for_free_memory_is_na_and_the_sweep_goes_on(tmp_path, monkeypatch):
+    """On a CPU the kernel would kill the whole sweep mid-run; the compiled step's memory analysis stops it first."""
+    monkeypatch.setattr(personalize, "build_data", tiny_data)
+    monkeypatch.setattr(memory, "free_bytes", lambda device: 1)
+    mc = MAMLConfig(epochs=2, eval_every=1, windows_per_shot=2, eval_windows_per_shot=2)
+    kw = dict(decoders=["bilstm"], ways=[2], shots=[1, 2], seeds=2, maml_cfg=mc,
+              data_cfg=personalize.default_config(), log=lambda *a: None)
+    for group in ("none", "all"):  # a group that does not fit falls back to its configurations, which do not either
+        recs = sweep.sweep(tmp_path / group, **kw, group=group)
+        assert [r["status"] for r in recs] == ["N/A", "N/A"]
+        assert all("MemoryError" in r["reason"] and "GiB is free on cpu" in r["reason"] for r in recs), recs
+        assert (tmp_path / group / "table.md").read_text().count("N/A") == 2
 
 def test_sweep_cli_rejects_bad_arguments(capsys):
     assert cli.main(["sweep", "--models", "attention,resnet"]) == 2
