@@ -24,6 +24,7 @@ import optax
 from exolab.sweep import SHORT
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.maml_grid import GridMAML
+from learners.memory import check_fits
 from learners.networks.decoders import (
     CONV_IMPLS,
     DECODERS,
@@ -108,13 +109,14 @@ def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, work
     for (d, u, n, k), fut in zip(configs, futures, strict=True):
         try:
             compiled, args, c = fut.result()
+            check_fits(compiled, jax.devices()[0], f"{d} {n}-way {k}-shot")  # on a CPU, OOM kills the benchmark
             jax.block_until_ready(compiled(*args)[0])
             t = time.perf_counter()
             for _ in range(repeats):
                 out = compiled(*args)[0]
             jax.block_until_ready(out)
             e = (time.perf_counter() - t) / repeats
-        except (jax.errors.JaxRuntimeError, ValueError) as err:
+        except (jax.errors.JaxRuntimeError, MemoryError, ValueError) as err:
             print(f"| {d} | {_label(d, u)} | {n} | {k} | N/A | N/A | {str(err).splitlines()[0]} |", flush=True)
             continue
         for v in variants if d not in RECURRENT else (u,):
@@ -124,7 +126,10 @@ def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, work
               flush=True)
     n_cfg = len(decoders) * len(ways) * len(shots)
     for u in variants:
-        print(f"\nprojected sweep time of these {n_cfg} configurations × 4000 epochs × {seeds} seeds, "
+        ran = sum(len(r) for (d, v), r in single.items() if v == u or d not in RECURRENT)
+        skipped = f" ({n_cfg - ran} N/A, not counted)" if ran < n_cfg else ""
+        print(f"\nprojected sweep time of the {ran} of {n_cfg} configurations that ran{skipped} × 4000 epochs × "
+              f"{seeds} seeds, "
               f"recurrent decoders at unroll {u[0]}, lstm {u[1]}: "
               f"{run_s[u] / 3600:.2f} h running (+ {compile_wall:.0f} s compiling all {len(configs)} programs)",
               flush=True)
@@ -146,8 +151,9 @@ def _grid_table(ts, single: dict, windows: int, seeds: int, repeats: int) -> Non
         own = sum(e for _, e in runs)
         try:
             compiled, args, c = futures[(d, u)].result()
+            check_fits(compiled, jax.devices()[0], f"the {d} grid")
             _, e = _time(lambda *a, f=compiled: f(*a)[0], *args, repeats=repeats)
-        except (jax.errors.JaxRuntimeError, ValueError) as err:
+        except (jax.errors.JaxRuntimeError, MemoryError, ValueError) as err:
             print(f"| {d} | {_label(d, u)} | {len(shapes)} | N/A | N/A | {own * 1e3:.1f} | N/A | "
                   f"{str(err).splitlines()[0]} |")
             continue
