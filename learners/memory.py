@@ -20,10 +20,9 @@ def free_bytes(device) -> int | None:
         return None
     try:
         with open("/proc/meminfo") as f:
-            kib = {k: v for k, v in (line.split(":", 1) for line in f)}["MemAvailable"]
-    except (OSError, KeyError):
+            return next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration):
         return None
-    return int(kib.split()[0]) * 1024
 
 
 def check_fits(compiled, device, what: str) -> None:

@@ -68,6 +68,7 @@ def test_a_configuration_too_large_for_free_memory_is_na_and_the_sweep_goes_on(t
         assert all("MemoryError" in r["reason"] and "GiB is free on cpu" in r["reason"] for r in recs), recs
         assert (tmp_path / group / "table.md").read_text().count("N/A") == 2
 
+
 def test_sweep_cli_rejects_bad_arguments(capsys):
     assert cli.main(["sweep", "--models", "attention,resnet"]) == 2
     assert "unknown model" in capsys.readouterr().err
