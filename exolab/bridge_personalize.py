@@ -41,7 +41,7 @@ from exolab.online_rig import RigProcess, RigSpec
 from learners.export import atomic_write
 from learners.maml import make_maml
 from mjx_models import exo3
-from tasks import myo, myo_online
+from tasks import myo, myo_cache, myo_online
 from tasks import signals as S
 
 TASK_GOALS_DEG = {"track": (50.0, 20.0, 70.0), "lift": (75.0, 0.0, 85.0)}  # lift: the hand 15–26 cm above
@@ -181,7 +181,7 @@ def meta_model(job: OnlineJob, out: pathlib.Path, progress=None) -> dict:
     mc = dataclasses.replace(base.maml, epochs=job.meta_epochs, eval_every=min(base.maml.eval_every, job.meta_epochs))
     myo_cfg = myo.small_config() if job.small_data else myo.default_config()
     key = jax.random.PRNGKey(job.seed)
-    ds = myo.make_dataset(myo_cfg, key)
+    ds = myo_cache.dataset(myo_cfg, key)
     split = myo.scenario_split(ds, "new_users_new_movements", seed=0)
     ts = ds.tasks
     st = stats(ts, split["train_tasks"], split["train_shots"])

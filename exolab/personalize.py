@@ -29,7 +29,7 @@ from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.meta_train import make_evaluator, train
 from learners.networks.decoders import make_decoder, pooled_conv
 from learners.pooled import make_pooled
-from tasks import myo
+from tasks import myo, myo_cache
 from tasks.taskset import stats
 
 DECODER_ALIASES = {"attention": "attention_cnn_lstm", "ibpa": "parallel_cnn_lstm"}
@@ -56,11 +56,12 @@ def default_config(full: bool = False, data: str = "synthetic") -> PersonalizeCo
     return PersonalizeConfig(data=data)
 
 
-def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_users_new_movements"):
-    """(un-normalised TaskSet, split dict, metadata dict) for the configured data source."""
+def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_users_new_movements", log=None):
+    """(un-normalised TaskSet, split dict, metadata dict) for the configured data source; the simulated dataset
+    comes from `tasks.myo_cache` when this code simulated it before (`log` hears which)."""
     if cfg.data == "synthetic":
-        ds = myo.make_dataset(myo.small_config() if cfg.small_data else myo.default_config(), key,
-                              progress=progress)
+        ds = myo_cache.dataset(myo.small_config() if cfg.small_data else myo.default_config(), key,
+                               progress=progress, log=log)
         split = myo.scenario_split(ds, scenario, seed=0)
         return ds.tasks, split, {"source": "simulated exo3, 8 users × 14 movements × 5 repetitions",
                                  "scenario": scenario, "targets": "3 joint angles (rad)",
@@ -105,7 +106,7 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
     mesh = seed_mesh(cfg.devices, cfg.seeds)  # before any work: a bad request fails at once
     decoder_name = DECODER_ALIASES.get(cfg.decoder, cfg.decoder)
     t0 = time.perf_counter()
-    ts, split, meta = build_data(cfg, key)
+    ts, split, meta = build_data(cfg, key, log=log)
     log(f"data: {meta['source']}, {ts.n_tasks} tasks × {ts.n_shots} shots, window {ts.window} samples "
         f"({time.perf_counter() - t0:.0f} s); split {meta['scenario']}: {len(split['train_tasks'])} train / "
         f"{len(split['test_tasks'])} test tasks")

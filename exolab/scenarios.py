@@ -31,7 +31,7 @@ from learners.maml import MAMLConfig, decoder_predict, make_maml, outer_adam
 from learners.meta_train import make_evaluator, train
 from learners.networks.decoders import make_decoder, pooled_conv
 from learners.pooled import make_pooled
-from tasks import myo
+from tasks import myo, myo_cache
 from tasks.taskset import stats
 
 FAILURE_LOSS = 2.0
@@ -181,7 +181,7 @@ def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool
     if len(todo) < len(scenarios):
         log(f"{len(scenarios) - len(todo)} of {len(scenarios)} scenarios already done in {done_dir}")
     if todo:
-        ds = dataset or myo.make_dataset(myo.small_config() if small else myo.default_config(), key)
+        ds = dataset or myo_cache.dataset(myo.small_config() if small else myo.default_config(), key, log=log)
     for sc in todo:
         bar = bar_factory(sc, 2 * mc.epochs) if bar_factory else None
         progress = (lambda e, n, r, bar=bar: bar.update(e, r)) if bar else None

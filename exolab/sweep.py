@@ -111,7 +111,7 @@ def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLCo
     groups = _groups(todo, group)
     log(f"{len(grid)} configurations, {len(grid) - len(todo)} already done in {out / 'configs'}")
     if todo:
-        ts, split, meta = personalize.build_data(data_cfg, key, scenario=scenario)
+        ts, split, meta = personalize.build_data(data_cfg, key, scenario=scenario, log=log)
         st = stats(ts, split["train_tasks"], split["train_shots"])
         bar = bar_factory(len(todo)) if bar_factory else None
 

@@ -1,10 +1,13 @@
 """Shared fixtures: one robot instance per model per test session, so jitted functions are reused."""
 
 import os
+import pathlib
 
 import pytest
 
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+# simulated datasets are cached for the run beside pytest's own cache (workers and notebook kernels share it)
+os.environ.setdefault("EXOLAB_CACHE_DIR", str(pathlib.Path(__file__).parents[1] / ".pytest_cache" / "exolab"))
 
 from mjx_models import ALL_MODELS, load  # noqa: E402
 

@@ -5,7 +5,7 @@ import myo_gap
 import numpy as np
 import pytest
 
-from tasks import myo
+from tasks import myo, myo_cache
 from tasks import signals as S
 
 
@@ -85,10 +85,14 @@ def test_scenario_splits_are_disjoint_where_they_must_be(ds):
 
 def test_deterministic_from_the_key(ds):
     """The same key gives the same signals; another key gives other users (sampled as make_dataset does).
-    The rebuild has the fixture's shapes, so it reuses the fixture's compiled simulation."""
-    b = myo.make_dataset(myo.small_config(), jax.random.PRNGKey(0))
+    `b` comes through the run's dataset cache: either another process simulated it (another worker, a notebook)
+    or this one simulates it again now with the fixture's compiled rollouts; either way it must equal the
+    fixture's own simulation, so the cache serves the data a simulation gives."""
+    b = myo_cache.dataset(myo.small_config(), jax.random.PRNGKey(0))
     np.testing.assert_array_equal(np.asarray(ds.tasks.signals), np.asarray(b.tasks.signals))
     np.testing.assert_array_equal(np.asarray(ds.tasks.targets), np.asarray(b.tasks.targets))
+    np.testing.assert_array_equal(np.asarray(ds.tasks.lengths), np.asarray(b.tasks.lengths))
+    assert ds.tasks.task_names == b.tasks.task_names and np.array_equal(ds.loaded, b.loaded)
     assert ds.users == b.users == myo.sample_users(jax.random.PRNGKey(0), 8) != myo.sample_users(
         jax.random.PRNGKey(6), 8)
 

@@ -57,7 +57,7 @@ def test_rerun_resumes_from_checkpoints_without_retraining(run_dir):
     before = json.loads((run_dir / "results.json").read_text())
     personalize.run(TINY, run_dir, log=lambda *a: None)
     after = json.loads((run_dir / "results.json").read_text())
-    assert after["histories"] == before["histories"]
+    assert after["histories"] == before["histories"] and after["final"] == before["final"]
 
 
 def test_cli_rejects_unknown_decoder_and_bad_seeds(capsys):
