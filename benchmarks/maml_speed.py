@@ -60,7 +60,7 @@ def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int,
     maml = make_maml(cfg, decoder_predict(dec))
     maml = maml if shapes is None else GridMAML(maml, tuple(shapes))
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
-    p0 = jax.vmap(lambda k: dec.init(k, ts.signals[0, 0, : ts.window]))(keys)
+    p0 = dec.init_seeds(keys, ts.signals[0, 0, : ts.window])
     state = jax.vmap(maml.init)(p0)
     tasks, shots = jnp.arange(ts.n_tasks), jnp.arange(ts.n_shots)
     step = jax.jit(jax.vmap(maml.outer_step, in_axes=(0, None, None, None, 0)))

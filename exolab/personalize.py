@@ -117,7 +117,7 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
     dec = make_decoder(decoder_name, horizon, ts.targets.shape[-1])
     example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
     keys = jax.random.split(jax.random.fold_in(key, 1), S)
-    params0 = jax.vmap(lambda k: dec.init(k, example))(keys)
+    params0 = dec.init_seeds(keys, example)
     predict = decoder_predict(dec)
     mc = cfg.maml
     maml = make_maml(mc, predict)

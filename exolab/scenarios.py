@@ -56,7 +56,7 @@ def scenario_setup(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, 
     dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
     keys = jax.random.split(jax.random.fold_in(key, 1), seeds)
     example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
-    params0 = jax.vmap(lambda k: dec.init(k, example))(keys)
+    params0 = dec.init_seeds(keys, example)
     standalone = dec.with_conv(standalone_conv or pooled_conv(seeds))
     learners = {"maml": make_maml(mc, decoder_predict(dec), outer_opt=outer_adam(mc, outer_decay)),
                 "standalone": make_pooled(mc, decoder_predict(standalone))}

@@ -44,7 +44,7 @@ def _train(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, seeds: int, 
     dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
     keys = jax.random.split(jax.random.fold_in(key, 1), seeds)
     example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
-    params0 = jax.vmap(lambda k: dec.init(k, example))(keys)
+    params0 = dec.init_seeds(keys, example)
     learner = make_maml(maml_cfg, decoder_predict(dec))
     ev_key = jax.random.fold_in(key, 2)
     if shapes is None:

@@ -74,6 +74,19 @@ def test_unknown_lstm_implementation_is_rejected():
         make_decoder("bilstm", T, D, lstm="cudnn")
 
 
+def test_init_seeds_gives_each_keys_own_init():
+    """The Bi-LSTM: its orthogonal recurrent init is the QR that `jit(vmap(init))` deadlocks on (README)."""
+    dec = make_decoder("bilstm", horizon=5, out_dim=3)
+    x = np.zeros((40, 6), np.float32)
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    stacked = dec.init_seeds(keys, x)
+    for i in (0, 2):
+        for a, b in zip(jax.tree.leaves(stacked), jax.tree.leaves(dec.init(keys[i], x)), strict=True):
+            np.testing.assert_array_equal(a[i], b)
+    leaves = jax.tree.leaves(stacked)
+    assert all(leaf.shape[0] == 3 for leaf in leaves) and any(not np.array_equal(a[0], a[1]) for a in leaves)
+
+
 def test_unknown_decoder_is_rejected():
     with pytest.raises(ValueError, match="choose one of"):
         make_decoder("transformer", 5, 3)

@@ -28,6 +28,7 @@ switches between them on the same parameters.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -229,6 +230,15 @@ class Decoder:
         """Parameters for windows shaped like `window` (W, C)."""
         return self.module.init(key, jnp.asarray(window))
 
+    def init_seeds(self, keys, window) -> Any:
+        """One parameter set per key, stacked on a leading axis: keys (S, 2) → leaves (S, ...).
+
+        One compiled program that maps `init` over the keys one at a time (`lax.map`), the same parameters as
+        `jax.vmap(init)`. Not `jit(vmap(init))`: XLA:CPU's concurrency-optimised scheduler deadlocks on batched
+        QRs (flax's orthogonal LSTM init; README, known issue; `benchmarks/xla_cpu_hang.py`). Not an un-jitted
+        `vmap` either: that dispatches every op on its own (seconds for the attention CNN-LSTM)."""
+        return _init_mapped(self.module, jnp.asarray(keys), jnp.asarray(window))
+
     def apply(self, params, window, targets=None, teacher_forcing: float = 0.0, key=None):
         """Future positions (T, D) for one window (W, C); targets (T, D) enable teacher forcing."""
         return self.module.apply(params, window, targets, teacher_forcing, key)
@@ -246,6 +256,11 @@ class Decoder:
         if self.name not in CONVOLUTIONAL or self.hparams.get("conv", "xla") == conv:
             return self
         return make_decoder(self.name, self.horizon, self.out_dim, **(self.hparams | {"conv": conv}))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _init_mapped(module: nn.Module, keys, window):
+    return jax.lax.map(lambda k: module.init(k, window), keys)
 
 
 RECURRENT = ("bilstm", "cnn_bilstm", "parallel_cnn_lstm")  # decoders with `unroll` and `lstm` hyper-parameters
