@@ -10,7 +10,7 @@ from learners.maml import MAMLConfig
 from tasks.taskset import from_streams
 
 
-def tiny_data(cfg, key, progress=None, scenario="new_users"):
+def tiny_data(cfg, key, progress=None, scenario="new_users", log=None):
     rng = np.random.default_rng(0)
     streams = [[(rng.normal(size=(80, 3)).astype(np.float32), rng.normal(size=(80, 3)).astype(np.float32))
                 for _ in range(3)] for _ in range(8)]
