@@ -363,6 +363,10 @@ def cmd_rl(args: argparse.Namespace) -> int:
     return 0
 
 
+DATASET_CACHE_NOTE = ("The simulated dataset is simulated once and then loaded from $EXOLAB_CACHE_DIR (default "
+                      "~/.cache/exolab; EXOLAB_CACHE_DIR=off simulates it every time).")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="exolab",
@@ -377,6 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
         "pooled standalone model, pooled+fine-tuned, and training from scratch. Writes results.json, "
         "summary.md, curves.png, prediction.png, orbax checkpoints (a rerun resumes) and an exported decoder "
         "to --out.",
+        epilog=DATASET_CACHE_NOTE,
     )
     pz.add_argument("--out", default="runs/personalize", help="output folder (default: %(default)s)")
     pz.add_argument("--devices", type=int, default=1,
@@ -396,6 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(one vmapped program per configuration, or per group with --group) and write results.csv, table.md, "
         "heatmap.png and curves/*.png to --out. A rerun skips configurations already done; one that cannot run "
         "is N/A.",
+        epilog=DATASET_CACHE_NOTE,
     )
     sw.add_argument("--models", type=_csv(str), default=["attention", "bilstm", "cnn_bilstm", "ibpa"],
                     help="comma-separated decoders (default: attention,bilstm,cnn_bilstm,ibpa)")
@@ -423,6 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
         "loss mean ± SD, paired t-test, failures above loss 2) and results.json to --out. Each learner checkpoints "
         "at every evaluation and each finished scenario is kept, so a stopped run rerun with the same settings "
         "resumes where it stopped.",
+        epilog=DATASET_CACHE_NOTE,
     )
     sc.add_argument("--scenarios", type=_csv(str), help="comma-separated subset (default: all four)")
     sc.add_argument("--decoder", default="attention", help="attention (default), bilstm, cnn_bilstm or ibpa")

@@ -25,6 +25,13 @@ def test_every_subcommand_has_help_text():
         assert parser.description, name
 
 
+@pytest.mark.parametrize("command", ["personalize", "sweep", "scenarios"])
+def test_jobs_on_the_simulated_dataset_say_where_it_is_cached(command, capsys):
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    assert "EXOLAB_CACHE_DIR=off" in " ".join(capsys.readouterr().out.split())
+
+
 def test_module_entry_point_runs():
     out = subprocess.run([sys.executable, "-m", "exolab.cli", "--help"], capture_output=True, text=True, check=True)
     assert "simulate" in out.stdout and "models" in out.stdout
