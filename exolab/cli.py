@@ -363,7 +363,7 @@ def cmd_rl(args: argparse.Namespace) -> int:
     return 0
 
 
-DATASET_CACHE_NOTE = ("The simulated dataset is simulated once and then loaded from $EXOLAB_CACHE_DIR (default "
+DATASET_CACHE_NOTE = ("The myoelectric dataset is simulated once, then loaded from $EXOLAB_CACHE_DIR (default "
                       "~/.cache/exolab; EXOLAB_CACHE_DIR=off simulates it every time).")
 
 
