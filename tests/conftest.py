@@ -6,6 +6,15 @@ import pathlib
 import pytest
 
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+# the suite is compile-bound on a CPU (most programs run for milliseconds after seconds of compiling): XLA's
+# older fusion code generator and no LLVM optimisation compile faster and run slower, 0.55x the cold wall time
+# of five heavy modules (benchmarks/suite_flags.py, README). EXOLAB_TEST_XLA_FLAGS replaces them ("" = none);
+# a user's own XLA_FLAGS come after, so theirs win. Set before jax starts a backend; notebook kernels and the
+# sharding subprocess inherit the environment.
+FAST_COMPILE_FLAGS = os.environ.get(
+    "EXOLAB_TEST_XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=0"
+)
+os.environ["XLA_FLAGS"] = f"{FAST_COMPILE_FLAGS} {os.environ.get('XLA_FLAGS', '')}".strip()
 # simulated datasets are cached for the run beside pytest's own cache (workers and notebook kernels share it)
 os.environ.setdefault("EXOLAB_CACHE_DIR", str(pathlib.Path(__file__).parents[1] / ".pytest_cache" / "exolab"))
 
