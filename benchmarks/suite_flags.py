@@ -43,7 +43,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tests", nargs="+", default=["tests"], help="pytest arguments (files, -k ...)")
     p.add_argument("--variant", action="append", dest="variants", metavar="FLAGS",
-                   help="an XLA_FLAGS value, repeatable, written --variant=FLAGS ('' = none); the first is the "
+                   help="XLA flags, repeatable, written --variant=FLAGS ('' = none); the first is the "
                    "baseline of the ratios (default: none, then --xla_cpu_use_fusion_emitters=false)")
     p.add_argument("--rounds", type=int, default=1)
     p.add_argument("-n", "--workers", type=int, default=2, help="pytest-xdist workers (1 = none)")
