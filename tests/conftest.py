@@ -14,7 +14,8 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 FAST_COMPILE_FLAGS = os.environ.get(
     "EXOLAB_TEST_XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=0"
 )
-os.environ["XLA_FLAGS"] = f"{FAST_COMPILE_FLAGS} {os.environ.get('XLA_FLAGS', '')}".strip()
+if not os.environ.get("XLA_FLAGS", "").startswith(FAST_COMPILE_FLAGS):  # xdist workers inherit the controller's
+    os.environ["XLA_FLAGS"] = f"{FAST_COMPILE_FLAGS} {os.environ.get('XLA_FLAGS', '')}".strip()
 # simulated datasets are cached for the run beside pytest's own cache (workers and notebook kernels share it)
 os.environ.setdefault("EXOLAB_CACHE_DIR", str(pathlib.Path(__file__).parents[1] / ".pytest_cache" / "exolab"))
 
