@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from bench_timing import compile_and_mean
 from exolab.sweep import SHORT
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.maml_grid import GridMAML
@@ -36,17 +37,6 @@ from learners.networks.decoders import (
 )
 from tasks import myo
 from tasks.taskset import normalise, sample_episode, stats
-
-
-def _time(f, *args, repeats: int):
-    t = time.perf_counter()
-    jax.block_until_ready(f(*args))
-    compile_s = time.perf_counter() - t
-    t = time.perf_counter()
-    for _ in range(repeats):
-        out = f(*args)
-    jax.block_until_ready(out)
-    return compile_s, (time.perf_counter() - t) / repeats
 
 
 def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int, str] | None = None, shapes=None,
@@ -69,7 +59,7 @@ def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int,
 
 def vmapped_epoch_s(ts, decoder, cfg: MAMLConfig, seeds: int, repeats: int, conv: str | None = None):
     step, args = _vmapped_epoch(ts, decoder, cfg, seeds, conv=conv)
-    return _time(lambda *a: step(*a)[0], *args, repeats=repeats)
+    return compile_and_mean(lambda *a: step(*a)[0], *args, repeats=repeats)
 
 
 def _compile(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int, str] | None, shapes=None):
@@ -152,7 +142,7 @@ def _grid_table(ts, single: dict, windows: int, seeds: int, repeats: int) -> Non
         try:
             compiled, args, c = futures[(d, u)].result()
             check_fits(compiled, jax.devices()[0], f"the {d} grid")
-            _, e = _time(lambda *a, f=compiled: f(*a)[0], *args, repeats=repeats)
+            _, e = compile_and_mean(lambda *a, f=compiled: f(*a)[0], *args, repeats=repeats)
         except (jax.errors.JaxRuntimeError, MemoryError, ValueError) as err:
             print(f"| {d} | {_label(d, u)} | {len(shapes)} | N/A | N/A | {own * 1e3:.1f} | N/A | "
                   f"{str(err).splitlines()[0]} |")
@@ -194,7 +184,7 @@ def loop_epoch_s(ts, decoder, cfg: MAMLConfig, repeats: int):
         u, opt_state = update(jax.tree.map(lambda a: a / cfg.n_way, total), opt_state, params)
         return optax.apply_updates(params, u), opt_state
 
-    return _time(lambda p, s: epoch(p, s)[0], params, opt_state, repeats=repeats)
+    return compile_and_mean(lambda p, s: epoch(p, s)[0], params, opt_state, repeats=repeats)
 
 
 def main() -> None:

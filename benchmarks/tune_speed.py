@@ -12,27 +12,16 @@ Conditions are payloads spread over 0–1.5 kg.
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bench_timing import compile_and_mean
 from exolab.tune import elbow_objective, per_payload_params
 from learners.tune import TuneConfig, make_tuner
 from mjx_models.registry import load
 from tasks import transparency as T
-
-
-def _timed(f, *args, repeats: int):
-    t = time.perf_counter()
-    jax.block_until_ready(f(*args))
-    compile_s = time.perf_counter() - t
-    t = time.perf_counter()
-    for _ in range(repeats):
-        out = f(*args)
-    jax.block_until_ready(out)
-    return compile_s, (time.perf_counter() - t) / repeats
 
 
 def main() -> None:
@@ -57,7 +46,7 @@ def main() -> None:
     for n in (int(x) for x in a.conditions.split(",")):
         conds = T.conditions(np.linspace(0.0, 1.5, n))
         params = jax.tree.map(lambda x, n=n: jnp.broadcast_to(x, (n,)), raw)
-        c, e = _timed(batched, params, conds, repeats=a.repeats)
+        c, e = compile_and_mean(batched, params, conds, repeats=a.repeats)
         loop = "—"
         ratio = "—"
         if n <= a.loop_max:
@@ -67,7 +56,7 @@ def main() -> None:
             def run_loop(singles=singles):
                 return [one(raw, s)[0] for s in singles]
 
-            _, e_loop = _timed(run_loop, repeats=a.repeats)
+            _, e_loop = compile_and_mean(run_loop, repeats=a.repeats)
             loop, ratio = f"{e_loop * 1e3:.0f}", f"{e_loop / e:.1f}×"
         print(f"| {n} | {c:.1f} | {e * 1e3:.0f} | {e * 1e3 / n:.1f} | {loop} | {ratio} |", flush=True)
 
