@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import pathlib
 import sys
@@ -14,6 +15,27 @@ def _atomic_write_text(path: pathlib.Path, text: str) -> None:
     from learners.export import atomic_write
 
     atomic_write(path, text.encode())
+
+
+USER_ERRORS = (ValueError, FileNotFoundError)
+
+
+def _reports(*errors: type[Exception]):
+    """Decorate a command: the exceptions named (default USER_ERRORS) print `error: <message>` and exit with 2."""
+    errors = errors or USER_ERRORS
+
+    def wrap(cmd):
+        @functools.wraps(cmd)
+        def run(args: argparse.Namespace) -> int:
+            try:
+                return cmd(args)
+            except errors as e:
+                print(f"error: {e}", file=sys.stderr)
+                return 2
+
+        return run
+
+    return wrap
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -87,6 +109,7 @@ class _Bar:
         self._bar.close()
 
 
+@_reports()
 def cmd_personalize(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -97,20 +120,15 @@ def cmd_personalize(args: argparse.Namespace) -> int:
     from learners.networks.decoders import DECODERS
 
     if decoder not in DECODERS:
-        print(f"error: unknown --decoder {args.decoder!r}; choose from {', '.join(DECODERS)} "
-              f"(or the aliases {', '.join(personalize.DECODER_ALIASES)})", file=sys.stderr)
-        return 2
+        raise ValueError(f"unknown --decoder {args.decoder!r}; choose from {', '.join(DECODERS)} "
+                         f"(or the aliases {', '.join(personalize.DECODER_ALIASES)})")
     overrides = {k: v for k, v in (("epochs", args.epochs), ("eval_every", args.eval_every)) if v is not None}
-    try:
-        maml = dataclasses.replace(cfg.maml, **overrides)
-        cfg = dataclasses.replace(cfg, decoder=decoder, maml=maml,
-                                  seeds=args.seeds if args.seeds is not None else cfg.seeds, devices=args.devices)
-        if cfg.seeds < 1:
-            raise ValueError(f"--seeds must be >= 1, got {cfg.seeds}")
-        personalize.run(cfg, pathlib.Path(args.out), progress_factory=_Bar)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    maml = dataclasses.replace(cfg.maml, **overrides)
+    cfg = dataclasses.replace(cfg, decoder=decoder, maml=maml,
+                              seeds=args.seeds if args.seeds is not None else cfg.seeds, devices=args.devices)
+    if cfg.seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {cfg.seeds}")
+    personalize.run(cfg, pathlib.Path(args.out), progress_factory=_Bar)
     return 0
 
 
@@ -124,6 +142,7 @@ def _csv(kind):
     return parse
 
 
+@_reports()
 def cmd_sweep(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -137,32 +156,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     decoders = [personalize.DECODER_ALIASES.get(m, m) for m in args.models]
     bad = [m for m, d in zip(args.models, decoders, strict=True) if d not in DECODERS]
     if bad:
-        print(f"error: unknown model(s) {bad}; choose from attention, bilstm, cnn_bilstm, ibpa", file=sys.stderr)
-        return 2
+        raise ValueError(f"unknown model(s) {bad}; choose from attention, bilstm, cnn_bilstm, ibpa")
     if args.scenario not in SCENARIOS:
-        print(f"error: unknown --scenario {args.scenario!r}; choose from {', '.join(SCENARIOS)}", file=sys.stderr)
-        return 2
+        raise ValueError(f"unknown --scenario {args.scenario!r}; choose from {', '.join(SCENARIOS)}")
     if args.seeds < 1 or min(args.ways + args.shots) < 1:
-        print("error: --seeds, --ways and --shots must be positive", file=sys.stderr)
-        return 2
-    try:
-        mc = MAMLConfig(epochs=args.epochs, eval_every=args.eval_every or max(1, min(100, args.epochs // 4)),
-                        windows_per_shot=args.windows)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        raise ValueError("--seeds, --ways and --shots must be positive")
+    mc = MAMLConfig(epochs=args.epochs, eval_every=args.eval_every or max(1, min(100, args.epochs // 4)),
+                    windows_per_shot=args.windows)
     data_cfg = dataclasses.replace(personalize.default_config(), small_data=args.small)
-    try:
-        sweep.sweep(pathlib.Path(args.out), decoders, args.ways, args.shots, args.seeds, mc, data_cfg,
-                    scenario=args.scenario, devices=args.devices, group=args.group,
-                    bar_factory=lambda n: tqdm(total=n, desc="sweep", unit="config", file=sys.stderr))
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    sweep.sweep(pathlib.Path(args.out), decoders, args.ways, args.shots, args.seeds, mc, data_cfg,
+                scenario=args.scenario, devices=args.devices, group=args.group,
+                bar_factory=lambda n: tqdm(total=n, desc="sweep", unit="config", file=sys.stderr))
     print((pathlib.Path(args.out) / "table.md").read_text())
     return 0
 
 
+@_reports()
 def cmd_scenarios(args: argparse.Namespace) -> int:
     from exolab import personalize, scenarios
     from learners.maml import MAMLConfig
@@ -173,21 +182,12 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     chosen = args.scenarios or list(SCENARIOS)
     bad = [s for s in chosen if s not in SCENARIOS]
     if decoder not in DECODERS or bad or args.seeds < 1:
-        print(f"error: need a decoder of {', '.join(DECODERS)}, scenarios of {', '.join(SCENARIOS)} and "
-              f"--seeds >= 1 (got {args.decoder!r}, {bad or chosen}, {args.seeds})", file=sys.stderr)
-        return 2
-    try:
-        mc = MAMLConfig(epochs=args.epochs, eval_every=args.eval_every or max(1, args.epochs // 10),
-                        windows_per_shot=args.windows)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    try:
-        scenarios.run(pathlib.Path(args.out), decoder, mc, args.seeds, args.small, chosen, bar_factory=_Bar,
-                      outer_decay=args.outer_decay)
-    except ValueError as e:  # a folder holding another run's results or checkpoints
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        raise ValueError(f"need a decoder of {', '.join(DECODERS)}, scenarios of {', '.join(SCENARIOS)} and "
+                         f"--seeds >= 1 (got {args.decoder!r}, {bad or chosen}, {args.seeds})")
+    mc = MAMLConfig(epochs=args.epochs, eval_every=args.eval_every or max(1, args.epochs // 10),
+                    windows_per_shot=args.windows)
+    scenarios.run(pathlib.Path(args.out), decoder, mc, args.seeds, args.small, chosen, bar_factory=_Bar,
+                  outer_decay=args.outer_decay)
     return 0
 
 
@@ -223,49 +223,40 @@ class _TuneBar:
         self._bar.close()
 
 
+@_reports()
 def cmd_tune(args: argparse.Namespace) -> int:
     from exolab import tune
 
-    try:
-        kw = {k: v for k, v in (("steps", args.steps), ("lr", args.lr), ("tune_cycles", args.tune_cycles))
-              if v is not None}
-        job = tune.TuneJob(robot=args.robot, **kw)
-        tune.run(job, pathlib.Path(args.out or f"runs/tune_{args.robot}"), progress_factory=_TuneBar)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    kw = {k: v for k, v in (("steps", args.steps), ("lr", args.lr), ("tune_cycles", args.tune_cycles))
+          if v is not None}
+    job = tune.TuneJob(robot=args.robot, **kw)
+    tune.run(job, pathlib.Path(args.out or f"runs/tune_{args.robot}"), progress_factory=_TuneBar)
     return 0
 
 
+@_reports()
 def cmd_bci(args: argparse.Namespace) -> int:
     from exolab import bci
 
-    try:
-        job = bci.BCIJob(
-            data=args.data, subjects=args.subjects, window=args.window, decoders=tuple(args.decoders),
-            protocols=tuple(args.protocols), optimizers=tuple(args.optimizers), lrs=tuple(args.lrs),
-            epochs=args.epochs, batch=args.batch, exclude_rejected=not args.keep_rejected, seed=args.seed,
-            demo=not args.no_demo, fold_mode=args.fold_mode, epoch_mode=args.epoch_mode)
-        bci.run(job, pathlib.Path(args.out))
-    except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    job = bci.BCIJob(
+        data=args.data, subjects=args.subjects, window=args.window, decoders=tuple(args.decoders),
+        protocols=tuple(args.protocols), optimizers=tuple(args.optimizers), lrs=tuple(args.lrs),
+        epochs=args.epochs, batch=args.batch, exclude_rejected=not args.keep_rejected, seed=args.seed,
+        demo=not args.no_demo, fold_mode=args.fold_mode, epoch_mode=args.epoch_mode)
+    bci.run(job, pathlib.Path(args.out))
     return 0
 
 
+@_reports()
 def cmd_gait(args: argparse.Namespace) -> int:
     from exolab import gait
 
-    try:
-        job = gait.GaitJob(
-            data=args.data, fs=args.fs, train_walks=args.train_walks, test_walks=args.test_walks,
-            walk_s=args.walk_s, severity=args.severity, epochs=args.epochs, units=args.units,
-            sweep_units=tuple(args.sweep_units), min_hold=args.min_hold, stim_demo=not args.no_stim,
-            seed=args.seed, out=args.out)
-        summary = gait.run(job)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    job = gait.GaitJob(
+        data=args.data, fs=args.fs, train_walks=args.train_walks, test_walks=args.test_walks,
+        walk_s=args.walk_s, severity=args.severity, epochs=args.epochs, units=args.units,
+        sweep_units=tuple(args.sweep_units), min_hold=args.min_hold, stim_demo=not args.no_stim,
+        seed=args.seed, out=args.out)
+    summary = gait.run(job)
     print((pathlib.Path(args.out) / "results.md").read_text())
     if "stim_demo" in summary:
         d = summary["stim_demo"]
@@ -282,45 +273,42 @@ def _host_port(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+@_reports(*USER_ERRORS, TimeoutError, ConnectionError)
 def cmd_bridge(args: argparse.Namespace) -> int:
     real = [f for f in ("port", "encoders", "emg") if getattr(args, f)]
-    try:
-        if real and args.sim:
-            raise ValueError("--sim runs simulated devices; leave out --port/--encoders/--emg, or drop --sim")
-        if real and len(real) < 3:
-            missing = sorted({"port", "encoders", "emg"} - set(real))
-            raise ValueError(f"the real rig needs --port, --encoders and --emg; missing: --{', --'.join(missing)}")
-        if not real and not args.sim:
-            raise ValueError("say where the devices are: --sim (simulated rig), or --port/--encoders/--emg")
-        if args.experiment == "tracking":
-            if real:
-                raise ValueError("--experiment tracking compares the bridge with pure simulation: --sim only")
-            return _bridge_tracking(args)
-        from bridge import trigno
-        from exolab import bridge_personalize as BP
-
-        ports = None
+    if real and args.sim:
+        raise ValueError("--sim runs simulated devices; leave out --port/--encoders/--emg, or drop --sim")
+    if real and len(real) < 3:
+        missing = sorted({"port", "encoders", "emg"} - set(real))
+        raise ValueError(f"the real rig needs --port, --encoders and --emg; missing: --{', --'.join(missing)}")
+    if not real and not args.sim:
+        raise ValueError("say where the devices are: --sim (simulated rig), or --port/--encoders/--emg")
+    if args.experiment == "tracking":
         if real:
-            emg = _host_port(args.emg)
-            aux = _host_port(args.aux) if args.aux else (emg[0], 50044)
-            try:
-                gyro = [int(c) for c in args.aux_gyro.split(",") if c.strip()]
-            except ValueError:
-                raise ValueError(f"--aux-gyro {args.aux_gyro!r}: give 9 comma-separated channel numbers") from None
-            ports = {"actuator": args.port, "encoders": args.encoders, "emg": emg, "aux": aux,
-                     "aux_width": trigno.AUX_CHANNELS, "aux_gyro": tuple(gyro)}
-        job = BP.OnlineJob(small_data=args.small_data, meta_epochs=args.meta_epochs, reps_task1=args.reps_task1,
-                           reps_task2=args.reps_task2, rate_hz=args.rate or 100.0,
-                           load_kg=2.0 if args.load_kg is None else args.load_kg, oracle=args.oracle,
-                           adapt_rest_s=args.adapt_rest_s, adapt_steps=args.adapt_steps,
-                           adapt_optimizer=args.adapt_optimizer, adapt_lr=args.adapt_lr,
-                           seed=args.seed, out=args.out or "runs/bridge_personalize")
-        bar = _Bar("meta-training", job.meta_epochs)
-        s = BP.run(job, progress=lambda e, n, r: bar.update(e, r), ports=ports)
-        bar.close()
-    except (ValueError, FileNotFoundError, TimeoutError, ConnectionError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+            raise ValueError("--experiment tracking compares the bridge with pure simulation: --sim only")
+        return _bridge_tracking(args)
+    from bridge import trigno
+    from exolab import bridge_personalize as BP
+
+    ports = None
+    if real:
+        emg = _host_port(args.emg)
+        aux = _host_port(args.aux) if args.aux else (emg[0], 50044)
+        try:
+            gyro = [int(c) for c in args.aux_gyro.split(",") if c.strip()]
+        except ValueError:
+            raise ValueError(f"--aux-gyro {args.aux_gyro!r}: give 9 comma-separated channel numbers") from None
+        ports = {"actuator": args.port, "encoders": args.encoders, "emg": emg, "aux": aux,
+                 "aux_width": trigno.AUX_CHANNELS, "aux_gyro": tuple(gyro)}
+    job = BP.OnlineJob(small_data=args.small_data, meta_epochs=args.meta_epochs, reps_task1=args.reps_task1,
+                       reps_task2=args.reps_task2, rate_hz=args.rate or 100.0,
+                       load_kg=2.0 if args.load_kg is None else args.load_kg, oracle=args.oracle,
+                       adapt_rest_s=args.adapt_rest_s, adapt_steps=args.adapt_steps,
+                       adapt_optimizer=args.adapt_optimizer, adapt_lr=args.adapt_lr,
+                       seed=args.seed, out=args.out or "runs/bridge_personalize")
+    bar = _Bar("meta-training", job.meta_epochs)
+    s = BP.run(job, progress=lambda e, n, r: bar.update(e, r), ports=ports)
+    bar.close()
     print(BP.format_table(s))
     print(f"wrote {job.out}: summary.md, summary.json, repetitions.csv, loop.jsonl, session.png, figure6.png"
           + ("" if s["stopped"] == "done" else f"\nthe loop {s['stopped']}"))
@@ -346,6 +334,7 @@ def _bridge_tracking(args: argparse.Namespace) -> int:
     return 0
 
 
+@_reports()
 def cmd_rl(args: argparse.Namespace) -> int:
     from exolab import rl
 
@@ -353,13 +342,9 @@ def cmd_rl(args: argparse.Namespace) -> int:
                                    ("seed", args.seed), ("fes_arm", args.fes_arm), ("algo", args.algo),
                                    ("devices", args.devices))
                  if v is not None}
-    try:
-        cfg = rl.config_for(args.env, **overrides)
-        cfg.ppo.validate()
-        rl.run(cfg, pathlib.Path(args.out or f"runs/rl_{args.env}"), progress_factory=_StepBar)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    cfg = rl.config_for(args.env, **overrides)
+    cfg.ppo.validate()
+    rl.run(cfg, pathlib.Path(args.out or f"runs/rl_{args.env}"), progress_factory=_StepBar)
     return 0
 
 
