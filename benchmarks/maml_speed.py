@@ -20,8 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-
 from bench_timing import compile_and_mean
+
 from exolab.sweep import SHORT
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.maml_grid import GridMAML

@@ -16,8 +16,8 @@ import argparse
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from bench_timing import compile_and_mean
+
 from exolab.tune import elbow_objective, per_payload_params
 from learners.tune import TuneConfig, make_tuner
 from mjx_models.registry import load
