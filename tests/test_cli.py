@@ -83,3 +83,25 @@ def test_seeds_that_do_not_divide_over_devices_are_refused(argv, capsys, tmp_pat
 def test_bci_bad_input_is_refused_clearly(argv, message, capsys, tmp_path):
     assert main([*argv, "--out", str(tmp_path / "bci")]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_commands_user_errors_exit_2_with_the_message_and_bugs_still_raise(capsys):
+    from exolab.cli import _reports
+
+    def command(error):
+        @_reports(ValueError, TimeoutError)
+        def cmd(args):
+            raise error
+        return cmd
+
+    assert command(TimeoutError("no frames from the encoders for 0.5 s"))(None) == 2
+    assert capsys.readouterr().err == "error: no frames from the encoders for 0.5 s\n"
+    with pytest.raises(KeyError):  # not a user error: the traceback is kept
+        command(KeyError("q"))(None)
+
+    @_reports()  # the default: ValueError and FileNotFoundError
+    def missing(args):
+        raise FileNotFoundError("no data in /x")
+
+    assert missing(None) == 2 and "no data in /x" in capsys.readouterr().err
+    assert _reports()(lambda args: 0)(None) == 0
