@@ -6,13 +6,17 @@ Payloads (inside `bridge.framing` frames):
     b"E" + "<3iI"  encoder board → host: quadrature counts of the 3 joints, board clock (µs)
 `COUNTS_PER_REV` converts counts to degrees (a 2048-line encoder read in quadrature).
 
-`BoardLink(port)` opens a serial port (a device path, or any pyserial URL) and sends/receives frames;
-`receive()` is non-blocking and raises `LinkLost` when the port goes away (the board is unplugged).
+`BoardLink(port)` opens a serial port (a device path, or any pyserial URL) and sends/receives frames; neither
+blocks: `send` writes what the port takes now and keeps the rest for the next call, and a board that leaves
+more than `TX_BACKLOG` bytes unread raises `LinkLost`, as does a port that goes away (the board is unplugged).
 `SimulatedBoard` is the device side for tests and demos: it holds the master end of a pty pair (the host
 opens `.port`, the slave) and runs a thread that answers like the Arduino firmware would — the actuator board
-acknowledges and applies pressure commands, the encoder board streams counts from `angles_fn()` at `rate_hz`.
+acknowledges and applies pressure commands and vents (zero pressure) when no valid command has arrived for
+`command_timeout_s` (the firmware's own fallback, default `COMMAND_TIMEOUT_S`); the encoder board streams counts
+from `angles_fn()` at `rate_hz`. `.applied` lists (time, pressure) of every change of the actuator's output.
 Faults to exercise the host: `inject(raw_bytes)` (garbage), `drop_next(n)` (frames lost), `stall()` (stops
-sending), `unplug()` (closes the pty).
+sending and acting on commands), `hang()` (the firmware freezes: reads nothing, so the host's writes pile up),
+`unplug()` (closes the pty).
 """
 
 from __future__ import annotations
@@ -30,10 +34,16 @@ from bridge import framing
 
 BAUD = 115200
 COUNTS_PER_REV = 2048 * 4
+COMMAND_TIMEOUT_S = 0.1  # the actuator firmware vents after this long without a valid command
+TX_BACKLOG = 256  # bytes a link may hold unsent (~14 pressure frames) before the board counts as gone
 
 
 class LinkLost(ConnectionError):
     pass
+
+
+class AckLost(LinkLost):
+    """The actuator board stopped acknowledging commands."""
 
 
 def pressure_payload(psi) -> bytes:
@@ -71,21 +81,33 @@ def parse(payload: bytes) -> tuple[str, tuple]:
 class BoardLink:
     def __init__(self, port: str, baud: int = BAUD):
         try:
-            self._ser = serial.serial_for_url(port, baudrate=baud, timeout=0, write_timeout=0.5)
+            self._ser = serial.serial_for_url(port, baudrate=baud, timeout=0, write_timeout=0)
         except (serial.SerialException, ValueError) as e:
             raise LinkLost(f"cannot open {port} at {baud} baud: {e}; check the board is plugged in and that "
                            f"no other program holds the port") from e
         self.port = port
         self.decoder = framing.Decoder()
         self._seq = 0
+        self._tx = bytearray()
 
-    def send(self, payload: bytes) -> int:
+    def send(self, payload: bytes, urgent: bool = False) -> int:
+        """Queue one frame and write what the port takes now; returns its sequence number. `urgent` drops what
+        is still queued first (the board resynchronises on the next start byte)."""
         seq = self._seq
+        if urgent:
+            self._tx.clear()
+        self._tx += framing.encode(seq, payload)
+        self._seq = (self._seq + 1) % 256
         try:
-            self._ser.write(framing.encode(seq, payload))
+            fd = getattr(self._ser, "fd", None)  # a posix port: write without pyserial's retry loop
+            n = os.write(fd, self._tx) if fd is not None else self._ser.write(self._tx)
+        except BlockingIOError:
+            n = 0
         except (serial.SerialException, OSError) as e:
             raise LinkLost(f"{self.port}: write failed ({e}); the board is gone") from e
-        self._seq = (self._seq + 1) % 256
+        del self._tx[:n or 0]
+        if len(self._tx) > TX_BACKLOG:
+            raise LinkLost(f"{self.port}: the board has left {len(self._tx)} bytes unread; it stopped reading")
         return seq
 
     def receive(self) -> list[framing.Frame]:
@@ -103,21 +125,28 @@ class SimulatedBoard:
     """kind "actuator" (acknowledges pressure commands; `.pressure` is the last applied) or "encoder"
     (streams `angles_fn()` degrees as counts at `rate_hz`)."""
 
-    def __init__(self, kind: str, angles_fn: Callable[[], np.ndarray] | None = None, rate_hz: float = 500.0):
+    def __init__(self, kind: str, angles_fn: Callable[[], np.ndarray] | None = None, rate_hz: float = 500.0,
+                 command_timeout_s: float = COMMAND_TIMEOUT_S):
         if kind not in ("actuator", "encoder"):
             raise ValueError(f"kind must be 'actuator' or 'encoder', got {kind!r}")
         if kind == "encoder" and angles_fn is None:
             raise ValueError("an encoder board needs angles_fn")
+        if not 0 < command_timeout_s < float("inf") or not 0 < rate_hz < float("inf"):
+            raise ValueError(f"command_timeout_s and rate_hz must be positive and finite, got {command_timeout_s}, "
+                             f"{rate_hz}")
         import tty
 
         self.kind, self.angles_fn, self.rate_hz = kind, angles_fn, rate_hz
+        self.command_timeout_s = command_timeout_s
         self._master, slave = os.openpty()
         tty.setraw(slave)
         self.port = os.ttyname(slave)
         self._slave = slave
         self.pressure = np.zeros(3)
+        self.applied: list[tuple[float, np.ndarray]] = []
+        self.vents = 0  # times the firmware's command timeout vented
         self.received: list[framing.Frame] = []
-        self._drop, self._stalled, self._alive = 0, False, True
+        self._drop, self._stalled, self._hung, self._alive = 0, False, False, True
         self.overflows = 0  # frames lost because the host was not reading (the pty buffer was full)
         self._seq = 0
         self._lock = threading.Lock()
@@ -136,18 +165,27 @@ class SimulatedBoard:
         except BlockingIOError:  # nobody reading: a UART without flow control loses the frame, as here
             self.overflows += 1
 
+    def _apply(self, p: np.ndarray, now: float) -> None:
+        if not np.array_equal(p, self.pressure):
+            self.applied.append((now, p))
+        self.pressure = p
+
     def _run(self) -> None:
         dec = framing.Decoder()
         period = 1.0 / self.rate_hz
-        next_t = time.monotonic()
+        next_t = last_cmd = time.monotonic()
         os.set_blocking(self._master, False)
         while self._alive:
+            if self._hung:
+                time.sleep(0.001)
+                continue
             try:
                 data = os.read(self._master, 4096)
             except BlockingIOError:
                 data = b""
             except OSError:
                 return
+            now = time.monotonic()
             for f in dec.feed(data):
                 self.received.append(f)
                 if self.kind == "actuator" and not self._stalled:
@@ -156,9 +194,12 @@ class SimulatedBoard:
                     except ValueError:
                         continue
                     if kind == "pressure":
-                        self.pressure = p
+                        self._apply(p, now)
+                        last_cmd = now
                         self._write(b"K" + struct.pack("<B", f.seq))
-            now = time.monotonic()
+            if self.kind == "actuator" and now - last_cmd > self.command_timeout_s and np.any(self.pressure):
+                self._apply(np.zeros(3), now)
+                self.vents += 1
             if self.kind == "encoder" and not self._stalled and now >= next_t:
                 self._write(encoder_payload(deg_to_counts(self.angles_fn()), (now - self._t0) * 1e6))
                 next_t += period
@@ -173,6 +214,9 @@ class SimulatedBoard:
 
     def stall(self, stalled: bool = True) -> None:
         self._stalled = stalled
+
+    def hang(self, hung: bool = True) -> None:
+        self._hung = hung
 
     def unplug(self) -> None:
         self._alive = False

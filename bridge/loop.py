@@ -1,34 +1,47 @@
 """The exoskeleton's control loop on the host: sensors → decoder → PD + gravity compensation → safety → boards.
 
 Each tick (`step`, at `rate_hz`):
-1. read every encoder frame (angles, board-clock velocity) and every EMG frame waiting (ring buffer of the
+1. take in the actuator board's acknowledgements: more than `max_unacked` commands unacknowledged raises
+   `boards.AckLost`; a log the disk refused raises `log.LogFailed`;
+2. read every encoder frame (angles, board-clock velocity) and every EMG frame waiting (ring buffer of the
    decoder's window, e.g. 250 ms); kick the watchdog of each link that delivered;
-2. every `hop` new EMG samples (30 in the study), run the decoder on the window → joint reference (3,) deg,
-   timed: a decoder slower than `decoder_deadline_s` counts as late. The window is the last `window` EMG
-   samples, or with `features` whatever `features(emg (emg_buffer, C), aux (aux_buffer, A), encoders
-   (encoder_buffer, 3) deg)` makes of the buffered streams (newest sample last; timed with the decoder);
-3. pressure = Kp (q_ref − q) − Kd q̇ + gravity_fn(q) (the study's Kp = 32, Kd = 4.5, psi per rad and per rad/s);
-4. zero pressure while any link is silent past its timeout or the decoder was late; `safety.clamp` always;
-5. log the tick (`LoopLog.write` + `commit`, fsync'ed: angles, velocity, reference, command, safety reason,
-   the number of EMG samples that arrived and their mean square) with every raw sample that arrived in it
-   (`LoopLog.samples`: encoder frames as 3 angles in deg + the board clock in µs split into its high and
-   low 16 bits, EMG and AUX frames as the stream sent them), and only then send the command: nothing acted
-   on is ever missing from the log.
-A lost board (`LinkLost`) or EMG stream (`StreamLost`) ends the loop: zero pressure is sent if the actuator
-link still works, the reason is logged, and `run` returns it.
+3. every `hop` new EMG samples (30 in the study), hand the window to the decoder, which runs in a thread beside
+   the tick, and wait for it at most `decoder_deadline_s`: a result not there by then is dropped and the tick
+   (and every tick until a result is on time) commands zero, "decoder late". The window is the last `window`
+   EMG samples, or with `features` whatever `features(emg (emg_buffer, C), aux (aux_buffer, A), encoders
+   (encoder_buffer, 3) deg)` makes of the buffered streams (newest sample last; run and timed with the decoder);
+4. pressure = Kp (q_ref − q) − Kd q̇ + gravity_fn(q) (the study's Kp = 32, Kd = 4.5, psi per rad and per rad/s);
+5. zero pressure while any link is silent past its timeout (default: the encoders `ENCODER_TIMEOUT_PERIODS`
+   control periods, EMG and IMU `STREAM_TIMEOUT_PERIODS`) or the decoder is late; `safety.clamp` always;
+6. queue the tick's record (angles, velocity, reference, command, safety reason, the number of EMG samples that
+   arrived and their mean square) and every raw sample that arrived in it for the log (`bridge.log.LoopLog`,
+   written by its own thread: the tick never waits on the disk), then send the command (never blocking).
+The safety contract (docs/bridge.md): any exception in a tick or between ticks — a lost board (`LinkLost`,
+`AckLost`) or EMG stream (`StreamLost`), a failed log, a decoder or gravity-model error, Ctrl-C — makes the
+loop send zero pressure first and log the cause after (`safe_stop`). `run` then returns the reason for a lost
+device and re-raises anything else.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import queue
+import threading
 import time
 from collections.abc import Callable
 
 import numpy as np
 
 from bridge import boards, safety
-from bridge.log import LoopLog
+from bridge.log import LogFailed, LoopLog
 from bridge.trigno import StreamClient, StreamLost
+
+ENCODER_TIMEOUT_PERIODS = 0.75  # the encoders (500 Hz) deliver in every tick of a loop up to 250 Hz: a tick that
+# finds no new frame ¾ of a period or more after the last one commands zero, so a stall is caught within two
+# periods of the last frame
+STREAM_TIMEOUT_PERIODS = 2.0  # EMG and IMU streams
+DEVICE_FAULTS = (boards.LinkLost, StreamLost, LogFailed)  # `run` returns these as its reason; others re-raise
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,8 +57,68 @@ class LoopConfig:
     encoder_buffer: int = 500  # encoder samples kept (1 s at 500 Hz)
     decoder_deadline_s: float = 0.010
     velocity_window_s: float = 0.010  # joint velocity = slope over the encoder samples of this window
-    timeouts: tuple = (("encoders", 0.05), ("emg", 0.1), ("aux", 0.1))
+    timeouts: tuple = ()  # (("encoders", s), ("emg", s), ("aux", s)) overrides; default in control periods above
+    max_unacked: int = 3  # commands the actuator may leave unacknowledged before the loop stops
     limits: safety.Limits = safety.Limits()
+
+    def __post_init__(self):
+        for f in ("rate_hz", "decoder_deadline_s", "velocity_window_s"):
+            if not 0 < getattr(self, f) < math.inf:
+                raise ValueError(f"LoopConfig.{f} must be positive and finite, got {getattr(self, f)}")
+        if not (0 <= self.kp < math.inf and 0 <= self.kd < math.inf):
+            raise ValueError(f"LoopConfig.kp and kd must be finite and ≥ 0, got {self.kp}, {self.kd}")
+        if self.decoder_deadline_s > 1.0 / self.rate_hz:
+            raise ValueError(f"decoder_deadline_s {self.decoder_deadline_s} s exceeds the control period "
+                             f"{1.0 / self.rate_hz:g} s: the tick would wait longer than it lasts")
+        for f in ("hop", "window", "max_unacked"):
+            if getattr(self, f) < 1:
+                raise ValueError(f"LoopConfig.{f} must be ≥ 1, got {getattr(self, f)}")
+        if min(self.emg_buffer, self.aux_buffer, self.encoder_buffer) < 0:
+            raise ValueError("LoopConfig's buffers must be ≥ 0 samples")
+        unknown = {k for k, _ in self.timeouts} - {"encoders", "emg", "aux"}
+        if unknown:
+            raise ValueError(f"LoopConfig.timeouts names unknown links {sorted(unknown)}: use encoders, emg, aux")
+        safety.Watchdog(dict(self.timeouts), 0.0)  # refuses NaN, inf and non-positive timeouts
+        if not isinstance(self.limits, safety.Limits):
+            raise ValueError(f"LoopConfig.limits must be a safety.Limits, got {type(self.limits).__name__}")
+
+    def timeout(self, link: str) -> float:
+        """Seconds `link` may stay silent before the loop commands zero."""
+        periods = ENCODER_TIMEOUT_PERIODS if link == "encoders" else STREAM_TIMEOUT_PERIODS
+        return dict(self.timeouts).get(link, periods / self.rate_hz)
+
+
+class _Beside:
+    """Runs fn(*args) in a daemon thread, one call at a time: `submit`, then `poll(wait_s)`."""
+
+    def __init__(self, fn: Callable):
+        self.fn, self.busy = fn, False
+        self._todo: queue.SimpleQueue = queue.SimpleQueue()
+        self._done: queue.SimpleQueue = queue.SimpleQueue()
+        threading.Thread(target=self._run, daemon=True, name="decoder").start()
+
+    def _run(self) -> None:
+        while True:
+            args = self._todo.get()
+            try:
+                self._done.put((self.fn(*args), None))
+            except BaseException as e:  # handed to the tick, which stops the loop
+                self._done.put((None, e))
+
+    def submit(self, *args) -> None:
+        self.busy = True
+        self._todo.put(args)
+
+    def poll(self, wait_s: float = 0.0):
+        """(True, output) when the call has finished (re-raising its exception), else (False, None)."""
+        try:
+            out, err = self._done.get(timeout=wait_s) if wait_s > 0 else self._done.get_nowait()
+        except queue.Empty:
+            return False, None
+        self.busy = False
+        if err is not None:
+            raise err
+        return True, out
 
 
 class ControlLoop:
@@ -70,9 +143,8 @@ class ControlLoop:
         self.gravity_fn = gravity_fn or (lambda q: np.zeros(3))
         self.q_ref = np.zeros(3) if reference_deg is None else np.asarray(reference_deg, float)
         now = time.monotonic()
-        links = {k: v for k, v in config.timeouts if k == "encoders" or (k == "emg" and emg is not None)
-                 or (k == "aux" and aux is not None)}
-        self.watchdog = safety.Watchdog(links, now)
+        links = ["encoders"] + ["emg"] * (emg is not None) + ["aux"] * (aux is not None)
+        self.watchdog = safety.Watchdog({k: config.timeout(k) for k in links}, now)
         self.q = np.full(3, np.nan)
         self.qd = np.zeros(3)
         self._enc_hist: list[tuple[np.ndarray, float]] = []  # (angles deg, board time s), unwrapped clock
@@ -81,7 +153,11 @@ class ControlLoop:
         self._enc_buf = np.zeros((config.encoder_buffer, 3))
         self._emg_new = 0
         self._late = False
+        self._beside = _Beside(self._infer) if decoder is not None else None
+        self._unacked: list[int] = []  # sequence numbers of the commands sent and not yet acknowledged
         self.ticks = 0
+        self.stop_reason: str | None = None
+        self._stopped_on: BaseException | None = None
 
     def _read_sensors(self, now: float) -> dict:
         """Take in every frame waiting; returns the raw samples (for the log)."""
@@ -124,19 +200,51 @@ class ControlLoop:
                 self.watchdog.kick("aux", now)
         return raw
 
+    def _infer(self, emg, aux, enc) -> np.ndarray:
+        x = self.features(emg, aux, enc) if self.features else emg[-self.cfg.window:]
+        return np.asarray(self.decoder(x), np.float64).reshape(-1)
+
     def _decode(self) -> None:
-        if self.decoder is None or self._emg_new < self.cfg.hop:
+        """Hand the decoder a new window when one is due and it is idle; take a result that is on time."""
+        if self._beside is None:
+            return
+        if self._beside.busy:  # still on a late window: its result, when it comes, is dropped
+            self._beside.poll()
+            return
+        if self._emg_new < self.cfg.hop:
             return
         self._emg_new = 0
-        t0 = time.perf_counter()
-        x = (self.features(self._emg_buf, self._aux_buf, self._enc_buf) if self.features
-             else self._emg_buf[-self.cfg.window:])
-        out = np.asarray(self.decoder(x), np.float64).reshape(-1)
-        self._late = time.perf_counter() - t0 > self.cfg.decoder_deadline_s
-        self.q_ref = out[-3:] if out.size >= 3 else self.q_ref
+        self._beside.submit(self._emg_buf, self._aux_buf, self._enc_buf)  # _push makes new arrays: no copy
+        done, out = self._beside.poll(self.cfg.decoder_deadline_s)
+        self._late = not done
+        if done and out.size >= 3:
+            self.q_ref = out[-3:]
+
+    def _check_acks(self) -> None:
+        for f in self.actuator.receive():
+            try:
+                kind, values = boards.parse(f.payload)
+            except ValueError:
+                continue
+            if kind == "ack" and values[0] in self._unacked:
+                del self._unacked[:self._unacked.index(values[0]) + 1]
+        if len(self._unacked) > self.cfg.max_unacked:
+            raise boards.AckLost(f"{getattr(self.actuator, 'port', 'the actuator')}: {len(self._unacked)} commands "
+                                 f"unacknowledged (more than max_unacked={self.cfg.max_unacked}); the board is not "
+                                 f"answering")
 
     def step(self) -> dict:
+        """One tick. Any exception sends zero pressure first, logs the cause, then propagates."""
+        try:
+            return self._tick()
+        except BaseException as e:
+            self.stop_on(e)
+            raise
+
+    def _tick(self) -> dict:
         now = time.monotonic()
+        self.log.check()
+        self._check_acks()
         raw = self._read_sensors(now)
         self._decode()
         err = np.deg2rad(self.q_ref - self.q)
@@ -157,14 +265,13 @@ class ControlLoop:
             record["decoder"] = self.decoder.version
         self.log.samples(self.ticks, raw)
         self.log.write(record)
-        self.log.commit()
-        self.actuator.send(boards.pressure_payload(cmd))
-        self.actuator.receive()  # acknowledgements (counted by the decoder's stats)
+        self._unacked.append(self.actuator.send(boards.pressure_payload(cmd)))
         self.ticks += 1
         return record
 
     def run(self, duration_s: float) -> str:
-        """Tick at `rate_hz` for `duration_s`; returns "done" or why the loop stopped."""
+        """Tick at `rate_hz` for `duration_s`; returns "done" or why a lost device stopped the loop (after
+        `safe_stop`); any other exception, Ctrl-C included, is re-raised after `safe_stop`."""
         period = 1.0 / self.cfg.rate_hz
         end = time.monotonic() + duration_s
         next_t = time.monotonic()
@@ -174,18 +281,28 @@ class ControlLoop:
                 next_t += period
                 time.sleep(max(0.0, next_t - time.monotonic()))
             return "done"
-        except (boards.LinkLost, StreamLost) as e:
-            return self.safe_stop(e)
+        except BaseException as e:
+            reason = self.stop_on(e)
+            if isinstance(e, DEVICE_FAULTS):
+                return reason
+            raise
 
-    def safe_stop(self, error: Exception) -> str:
-        """After a lost link: zero pressure if the actuator still answers, the reason logged and returned."""
-        reason = f"stopped: {error}"
+    def stop_on(self, error: BaseException) -> str:
+        """`safe_stop(error)` unless the loop has already stopped on this very exception; returns the reason."""
+        if error is not self._stopped_on:
+            self.safe_stop(error)
+        return self.stop_reason
+
+    def safe_stop(self, error: BaseException) -> str:
+        """Zero pressure first (if the actuator still takes it), then the reason logged; returns the reason."""
+        self._stopped_on = error
+        reason = f"stopped: {type(error).__name__}: {error}"
         try:
-            self.actuator.send(boards.pressure_payload(np.zeros(3)))
-        except boards.LinkLost:
-            reason += " (actuator unreachable: its board's own timeout must vent)"
+            self.actuator.send(boards.pressure_payload(np.zeros(3)), urgent=True)
+        except Exception as e:  # noqa: BLE001 - whatever the link says, the board's own timeout must vent
+            reason += f" (zero command not sent: {e}; the actuator board's own timeout must vent)"
+        self.stop_reason = reason
         self.log.write({"t": time.monotonic(), "tick": self.ticks, "event": reason})
-        self.log.commit()
         return reason
 
 

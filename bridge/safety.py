@@ -8,14 +8,19 @@ reason when it differs from a plain clip:
   0…145°) gets no pressure that pushes it further out (positive pressure drives the joint positive);
 - a joint moving faster than `max_velocity_dps` gets no pressure in the direction it is moving.
 `Watchdog` tracks when each link (encoders, EMG, decoder) last delivered; `expired(now)` names the silent ones,
-and the loop commands zero pressure while any is.
+and the loop commands zero pressure while any is. Both refuse settings that would disable them (NaN, inf, a
+margin that covers a whole joint range, a pressure limit beyond `PRESSURE_CEILING_PSI`) with a ValueError.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
+
+PRESSURE_CEILING_PSI = 100.0  # no setting may allow more: beyond the regulators' range, and far beyond float32's
+JOINT_RANGE_DEG = 360.0  # a joint limit beyond ±this is not an angle of the exoskeleton
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,10 +32,21 @@ class Limits:
     max_velocity_dps: float = 180.0
 
     def __post_init__(self):
-        if not self.max_pressure_psi > 0 or not self.max_velocity_dps > 0 or self.margin_deg < 0:
-            raise ValueError("max_pressure_psi and max_velocity_dps must be positive and margin_deg ≥ 0")
-        if any(lo >= hi for lo, hi in zip(self.joint_lo_deg, self.joint_hi_deg, strict=True)):
-            raise ValueError(f"every joint needs lo < hi, got {self.joint_lo_deg} / {self.joint_hi_deg}")
+        if not 0 < self.max_pressure_psi <= PRESSURE_CEILING_PSI:
+            raise ValueError(f"max_pressure_psi must be in (0, {PRESSURE_CEILING_PSI:g}] psi, "
+                             f"got {self.max_pressure_psi}")
+        if not 0 < self.max_velocity_dps < math.inf:
+            raise ValueError(f"max_velocity_dps must be positive and finite, got {self.max_velocity_dps}")
+        lo, hi = np.asarray(self.joint_lo_deg, float), np.asarray(self.joint_hi_deg, float)
+        if lo.shape != (3,) or hi.shape != (3,):
+            raise ValueError(f"joint_lo_deg and joint_hi_deg need 3 angles each, got {self.joint_lo_deg} / "
+                             f"{self.joint_hi_deg}")
+        if not (np.all(np.abs(lo) <= JOINT_RANGE_DEG) and np.all(np.abs(hi) <= JOINT_RANGE_DEG) and np.all(lo < hi)):
+            raise ValueError(f"every joint needs finite limits lo < hi within ±{JOINT_RANGE_DEG:g}°, got "
+                             f"{self.joint_lo_deg} / {self.joint_hi_deg}")
+        if not 0 <= self.margin_deg < np.min(hi - lo) / 2:
+            raise ValueError(f"margin_deg must be ≥ 0 and less than half the narrowest joint range "
+                             f"({np.min(hi - lo) / 2:g}°), got {self.margin_deg}")
 
 
 SAFE = np.zeros(3)
@@ -59,6 +75,9 @@ class Watchdog:
     """timeouts: link name → seconds it may stay silent."""
 
     def __init__(self, timeouts: dict[str, float], now: float):
+        bad = {k: v for k, v in dict(timeouts).items() if not 0 < v < math.inf}
+        if bad:
+            raise ValueError(f"watchdog timeouts must be positive and finite seconds, got {bad}")
         self.timeouts = dict(timeouts)
         self.last = {name: now for name in timeouts}
 

@@ -36,7 +36,7 @@ import numpy as np
 from mujoco import mjx
 
 from bridge import boards, log, safety, trigno
-from bridge.loop import ControlLoop, LoopConfig
+from bridge.loop import DEVICE_FAULTS, ControlLoop, LoopConfig
 from exolab.online_rig import RigProcess, RigSpec
 from learners.export import atomic_write
 from learners.maml import make_maml
@@ -159,8 +159,9 @@ class SwappableDecoder:
         self(np.zeros((window, len(ms)), np.float32))  # compile
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        if self.record is not None:
-            self.record.append((time.monotonic(), x))
+        record = self.record  # the session sets it to None while the loop's decoder thread calls this
+        if record is not None:
+            record.append((time.monotonic(), x))
         return np.rad2deg(np.asarray(self._apply(self.params, x))[-1])
 
     def swap(self, params) -> None:
@@ -267,8 +268,7 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | No
         links.append(emg)
         aux = trigno.StreamClient(*ports["aux"], ports["aux_width"])
         links.append(aux)
-        if (out / "loop.jsonl").exists():  # one generation of the previous session's log is kept
-            (out / "loop.jsonl").replace(out / "loop.prev.jsonl")
+        log.rotate(out / "loop.jsonl")  # one generation of the previous session's log and samples is kept
         lg = log.LoopLog(out / "loop.jsonl")
         links.append(lg)
         cfg = LoopConfig(rate_hz=job.rate_hz, kp=job.assist * robot.config.kp, kd=job.assist * robot.config.kd,
@@ -366,8 +366,10 @@ def _session(job, loop, decoder, adapt, plan, reps, adapt_at, end, t0, mm, cues=
             next_t += period
             time.sleep(max(0.0, next_t - time.monotonic()))
         stopped = "done"
-    except (boards.LinkLost, trigno.StreamLost) as e:
-        stopped = loop.safe_stop(e)
+    except BaseException as e:  # any fault, Ctrl-C included: zero pressure first (the loop's safe stop)
+        stopped = loop.stop_on(e)
+        if not isinstance(e, DEVICE_FAULTS):
+            raise
     if thread is not None:
         thread.join()
     return ticks, info, stopped

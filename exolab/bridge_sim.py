@@ -148,6 +148,9 @@ def run(rig: SimRig = SimRig()) -> dict:
             refs.append(rec["q_ref"])
             next_t += period
             time.sleep(max(0.0, next_t - time.monotonic()))
+    except BaseException as e:  # a fault between ticks (Ctrl-C in the sleep) stops as one in a tick does
+        loop.stop_on(e)
+        raise
     finally:
         plant.alive = False
         lg.close()

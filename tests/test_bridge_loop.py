@@ -1,6 +1,6 @@
 """The host control loop against simulated boards (pty) and a simulated Trigno stream (TCP): it tracks a
 reference, goes to zero pressure when a link stalls or the decoder is late, stops safely when a board is
-unplugged, and its log survives a SIGKILL with every command it sent."""
+unplugged, and its log survives a SIGKILL with every command it sent up to the log's flush interval."""
 
 import os
 import signal
@@ -58,7 +58,8 @@ def test_loop_tracks_a_reference_and_logs_every_tick(rig):
     lg.close()
     ref = np.array([30.0, 20.0, 60.0])
     assert np.all(np.abs(plant.q - ref) < 0.15 * ref), plant.q  # from 0: most of the way there in 1 s
-    records = log.read(path)
+    records = [r for r in log.read(path) if "cmd" in r]
+    assert log.read(path)[-1] == log.CLOSED
     assert len(records) == loop.ticks > 50
     assert all(np.all(np.abs(r["cmd"]) <= 40.0) for r in records)
     no_reading = [r for r in records if not np.all(np.isfinite(np.asarray(r["q"], float)))]  # any before the first
@@ -79,9 +80,11 @@ def test_stalled_encoders_command_zero_pressure(rig):
     act, enc, plant, (a, e), lg, path = rig
     loop = ControlLoop(a, e, lg, reference_deg=np.array([60.0, 0.0, 0.0]))
     loop.run(0.2)
+    lg.flush()
     assert any(np.any(np.asarray(r["cmd"]) != 0) for r in log.read(path))
     enc.stall()
     loop.run(0.3)
+    lg.flush()
     time.sleep(0.02)
     assert np.all(act.pressure == 0)
     assert log.read(path)[-1]["safety"] == "silent: encoders"
@@ -94,6 +97,7 @@ def test_unplugged_actuator_stops_the_loop_and_says_so(rig):
     act.unplug()
     reason = loop.run(1.0)
     assert reason.startswith("stopped") and "gone" in reason
+    lg.flush()
     assert "stopped" in log.read(path)[-1]["event"]
 
 
@@ -107,6 +111,7 @@ def test_emg_decoder_sets_the_reference_and_a_late_decoder_is_overridden(rig):
     np.testing.assert_allclose(loop.q_ref, [20.0, 0.0, 0.0])
     slow = ControlLoop(a, e, lg, cfg, emg=emg, decoder=lambda w: time.sleep(0.02) or np.zeros(3))
     slow.run(0.3)
+    lg.flush()
     assert any(r.get("safety") == "decoder late" for r in log.read(path))
     emg.close()
     base.close()
@@ -128,19 +133,21 @@ def test_features_see_every_stream_and_a_silent_imu_stream_zeroes_the_command(ri
     loop = ControlLoop(a, e, lg, cfg, emg=emg, aux=aux, features=features,
                        decoder=lambda w: np.array([w[:, 2:].mean() * 10.0, w[:, :2].mean(), 0.0]))
     loop.run(0.4)
+    lg.flush()
     assert seen and seen[-1][:3] == ((200, 4), (30, 9), (40, 3)) and seen[-1][3:] == (3.0, 0.5)
     np.testing.assert_allclose(loop.q_ref, [30.0, 0.5, 0.0])
-    records = log.read(path)
+    records = [r for r in log.read(path) if "cmd" in r]
     assert all(r["emg_n"] >= 0 for r in records) and sum(r["emg_n"] for r in records) > 0.3 * 1925
     assert any(r["emg_n"] and abs(r["emg_ms"] - 0.25) < 1e-6 for r in records)  # mean square of 0.5 mV
     aux_base.stall()
     loop.run(0.3)
+    lg.flush()
     last = log.read(path)[-1]
     assert last["safety"] == "silent: aux" and last["cmd"] == [0.0, 0.0, 0.0]
     lg.close()
     # every raw sample is in the log beside the records: all the frames the clients took in, per tick
     raw = log.read_samples(path)
-    records = log.read(path)
+    records = [r for r in log.read(path) if "cmd" in r]
     assert raw["emg"][1].shape == (emg.frames, 16) and np.all(raw["emg"][1] == 0.5)
     assert raw["aux"][1].shape == (aux.frames, 9) and np.all(raw["aux"][1] == 3.0)
     assert sum(r["emg_n"] for r in records) == emg.frames
@@ -194,7 +201,7 @@ def test_trigno_client_reads_whole_frames_and_reports_loss():
         trigno.StreamClient("127.0.0.1", 1)
 
 
-def test_killed_loop_loses_no_command_it_sent(tmp_path):
+def test_killed_loop_loses_no_command_older_than_the_flush_interval_and_the_restart_goes_on(tmp_path):
     act = boards.SimulatedBoard("actuator")
     enc = boards.SimulatedBoard("encoder", lambda: np.array([10.0, 5.0, 20.0]), rate_hz=500)
     path = tmp_path / "loop.jsonl"
@@ -212,14 +219,30 @@ def test_killed_loop_loses_no_command_it_sent(tmp_path):
     assert proc.stdout.readline().strip() == "ready"
     time.sleep(0.5)
     os.kill(proc.pid, signal.SIGKILL)
+    killed = time.monotonic()
     proc.wait()
     time.sleep(0.05)
     commands = [f for f in act.received if f.payload[:1] == b"P"]
-    records = log.read(path)
+    records = [r for r in log.read(path) if "cmd" in r]
     assert len(commands) > 10
-    assert len(records) >= len(commands)  # every command the board got was logged first
-    logged = [np.asarray(r["cmd"], np.float32) for r in records[:len(commands)]]
-    sent = [boards.parse(f.payload)[1][0] for f in commands]
+    # the unflushed tail: at most the commands of one flush interval (plus the tick in flight) are missing
+    assert len(records) >= len(commands) - (log.FLUSH_INTERVAL_S * 100 + 2)
+    assert records[-1]["t"] > killed - log.FLUSH_INTERVAL_S - 0.05
+    n = min(len(records), len(commands))
+    logged = [np.asarray(r["cmd"], np.float32) for r in records[:n]]
+    sent = [boards.parse(f.payload)[1][0] for f in commands[:n]]
     np.testing.assert_allclose(np.array(sent), np.array(logged), atol=1e-5)
+    with open(path, "ab") as f:  # as if the kill had cut a line short
+        f.write(b'{"t": 1.0, "tick"')
+    with open(log.samples_path(path), "ab") as f:
+        f.write(b"\x07\x00")
+    lg = log.LoopLog(path)  # the restart cuts the partial tails and says so
+    lg.write({"tick": 0, "cmd": [0.0, 0.0, 0.0]})
+    lg.samples(0, {"encoders": np.ones((2, 5))})
+    lg.close()
+    reopened = [r for r in log.read(path) if r.get("event") == "reopened"]
+    assert reopened == [{**reopened[0], "cut_bytes": 17, "cut_sample_bytes": 2, "previous_closed": False}]
+    assert log.read(path)[-2] == {"tick": 0, "cmd": [0.0, 0.0, 0.0]}
+    assert len(log.read_samples(path)["encoders"][1]) == len(log.read_samples(path)["encoders"][0])
     for b in (act, enc):
         b.unplug()

@@ -110,15 +110,17 @@ class _FakeEncoders:
 
 
 class _FakeActuator:
+    """Acknowledges every command at once, as the board does."""
+
     def __init__(self):
         self.sent = []
 
-    def send(self, payload):
+    def send(self, payload, urgent=False):
         self.sent.append(payload)
-        return len(self.sent)
+        return len(self.sent) % 256
 
     def receive(self):
-        return []
+        return [framing.Frame(0, b"K" + bytes((len(self.sent) % 256,)))] if self.sent else []
 
 
 class _FakeEMG:
