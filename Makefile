@@ -16,11 +16,16 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/exolab personalize --out runs/personalize
 
+# ruff, then the layering contracts of pyproject.toml ([tool.importlinter]: mjx_models → tasks → learners,
+# bridge on numpy + pyserial, nothing imports exolab)
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/lint-imports --no-cache --no-logo
+
 # JAX's persistent compilation cache lets the two pytest workers and the notebook kernels reuse each
 # other's compiled programs (a fresh clone starts with an empty cache); --dist loadscope keeps a test file
 # on one worker, so its module fixtures (a simulated dataset, a trained run) are built once, not per worker
-test: $(STAMP)
-	$(BIN)/ruff check .
+test: lint
 	JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.pytest_cache/jax JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=2 \
 		$(BIN)/python -m pytest -n 2 --dist loadscope --durations=25
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from learners.networks.eeg_decoders import NAMES, make_decoder
 from tasks import eeg_preprocess as PP
+from tasks.eeg import adjacency
 
 
 def main() -> None:
@@ -44,7 +45,7 @@ def main() -> None:
           " | ".join(f"batch {b}: ms/batch (windows/s)" for b in a.batches.split(",")) + " |")
     print("|---|---|---|" + "---|" * len(a.batches.split(",")))
     for name in a.decoders.split(","):
-        model = make_decoder(name)
+        model = make_decoder(name, adjacency=adjacency())
         v = model.init(jax.random.PRNGKey(0), jnp.zeros((1, 22, a.samples)), train=False)
         fwd = jax.jit(lambda v, x: jax.nn.softmax(model.apply(v, x, train=False), -1))  # noqa: B023
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from exolab import bci
 from learners import eeg_train as ET
+from tasks import eeg as EEG
 from tasks import eeg_preprocess as PP
 from tasks import eeg_splits as SP
 
@@ -49,7 +50,7 @@ def main() -> None:
                 cfg = ET.TrainConfig(epochs=epochs, batch=64)
                 t0 = time.perf_counter()
                 ET.fit(name, x, t.y, st, cfg, jax.random.PRNGKey(0), fold_mode=mode, epoch_mode=epoch_mode,
-                       progress=False)
+                       progress=False, adjacency=EEG.adjacency())
                 times.append(time.perf_counter() - t0)
             per = (times[2] - times[1]) / args.epochs
             k = st["train"].shape[0] if mode == "vmap" else 1
@@ -62,7 +63,7 @@ def _step_ms(name, x, y, st, k):
     """(minibatch steps per fold-epoch, median ms of one jitted train step over the first k folds)."""
     cfg = ET.TrainConfig(epochs=1, batch=64)
     steps = st["train"].shape[1] // cfg.batch
-    init, train_step, _, _ = ET._make_fns(name, cfg, 4, steps)
+    init, train_step, _, _ = ET._make_fns(name, cfg, 4, steps, adjacency=EEG.adjacency())
     x, y = jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.int32)
     mean, std = (jnp.asarray(a[:k]) for a in ET.fold_statistics(np.asarray(x), st))
     state = jax.vmap(init, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(0), k), x[0])

@@ -161,7 +161,7 @@ def run(job: BCIJob, out: pathlib.Path, progress: bool = True) -> dict:
             tag = f"{protocol}_{name}_{opt}_{lr:g}"
             fitted = ET.fit(name, x, t.y, st, cfg, jax.random.fold_in(key, zlib.crc32(tag.encode()) % 2**31),
                             fold_mode=job.fold_mode, epoch_mode=job.epoch_mode,
-                            checkpoint_dir=out / "checkpoints" / tag, progress=progress)
+                            checkpoint_dir=out / "checkpoints" / tag, progress=progress, adjacency=EEG.adjacency())
             pred = ET.predict(fitted, x, st["test"], cfg)
             pooled = []
             for i, f in enumerate(folds):

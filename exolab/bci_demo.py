@@ -28,7 +28,7 @@ from tasks.eeg import Trials
 
 def make_window_decoder(fitted: ET.Fitted, fold: int, hparams=()):
     """numpy (22, W) raw µV window → (class, probabilities (4,)): filter, fold's standardisation, network."""
-    model = make_decoder(fitted.name, **dict(hparams))
+    model = make_decoder(fitted.name, adjacency=fitted.adjacency, **dict(hparams))
     variables = ET.unstack(fitted.variables, fold)
     mean, std = fitted.mean[fold], fitted.std[fold]
     net = jax.jit(lambda v, x: jax.nn.softmax(model.apply(v, x[None], train=False)[0]))

@@ -10,7 +10,8 @@ statistics, trains with Adam or RAdam under cosine annealing (optax), evaluates 
 after every epoch, and keeps the parameters of the epoch with the best validation accuracy (ties: lower
 validation loss). With `checkpoint_dir` the whole state is saved every `checkpoint_every` epochs and a
 rerun resumes from it. Returns a `Fitted` with the best variables per fold (leading axis F) and the
-training curves (F, epochs) of train/validation loss and accuracy.
+training curves (F, epochs) of train/validation loss and accuracy. `adjacency` is the montage's electrode graph
+(C, C) that ASTGCN needs (`tasks.eeg.adjacency()`; ignored by the other decoders); the `Fitted` keeps it.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ class Fitted:
     std: np.ndarray
     curves: dict  # name -> (F, epochs)
     best_epoch: np.ndarray  # (F,)
+    adjacency: np.ndarray | None = None  # (C, C) electrode graph the decoder was built with (ASTGCN), or None
 
 
 def _optimizer(cfg: TrainConfig, steps: int):
@@ -71,9 +73,10 @@ def fold_statistics(x: np.ndarray, stacked: dict) -> tuple[np.ndarray, np.ndarra
     return np.stack(means).astype(np.float32), np.stack(stds).astype(np.float32)
 
 
-def _make_fns(name: str, cfg: TrainConfig, n_classes: int, steps_per_epoch: int, compiler_options=None):
+def _make_fns(name: str, cfg: TrainConfig, n_classes: int, steps_per_epoch: int, compiler_options=None,
+              adjacency=None):
     """Jitted functions over a stack of k folds (leading axis k on every per-fold argument)."""
-    model = make_decoder(name, n_classes, **dict(cfg.hparams))
+    model = make_decoder(name, n_classes, adjacency=adjacency, **dict(cfg.hparams))
     tx = _optimizer(cfg, cfg.epochs * steps_per_epoch)
 
     def init(key, x0):
@@ -135,12 +138,12 @@ def _where_folds(mask: np.ndarray, new, old):
 
 
 def _fit_stack(name, x, y, st, mean, std, config, key, n_classes, ckpt, progress, label, epoch_mode,
-               compiler_options):
+               compiler_options, adjacency):
     """Train the folds of `st` (leading axis k) together; returns (best variables, curves (epochs, 4, k),
     best epochs (k,))."""
     k, n_train = st["train"].shape
     steps = n_train // config.batch
-    init, train_step, train_epoch, logits_fn = _make_fns(name, config, n_classes, steps, compiler_options)
+    init, train_step, train_epoch, logits_fn = _make_fns(name, config, n_classes, steps, compiler_options, adjacency)
     k_init, k_train = jax.random.split(key)
     state = jax.jit(jax.vmap(init, in_axes=(0, None)))(jax.random.split(k_init, k), x[0])  # one program, not op by op
     carry = {"state": state, "best": _variables(state), "best_score": np.full(k, -np.inf),
@@ -207,7 +210,7 @@ def epoch_mode_default(name: str) -> str:
 
 def fit(name: str, x, y, stacked: dict, config: TrainConfig, key, n_classes: int = 4, fold_mode: str | None = None,
         checkpoint_dir=None, checkpoint_every: int = 25, progress: bool = True,
-        epoch_mode: str | None = None, compiler_options: dict | None = None) -> Fitted:
+        epoch_mode: str | None = None, compiler_options: dict | None = None, adjacency=None) -> Fitted:
     """Train `name` on every fold of `stacked`; fold_mode 'vmap' (all folds as one program) or 'loop';
     epoch_mode 'host' (one jitted call per minibatch) or 'scan' (one per epoch). Both give the same result.
     `compiler_options` (XLA debug options, e.g. {"xla_backend_optimization_level": 3}) go to the `jax.jit` of
@@ -233,18 +236,18 @@ def fit(name: str, x, y, stacked: dict, config: TrainConfig, key, n_classes: int
             ckpt = Checkpointer(pathlib.Path(checkpoint_dir) / tag, every=checkpoint_every)
         parts.append(_fit_stack(name, x, y, sub, mean[g], std[g], config, jax.random.fold_in(key, int(g[0])),
                                 n_classes, ckpt, progress, label if len(groups) == 1 else f"{label} fold {g[0]}",
-                                epoch_mode, compiler_options))
+                                epoch_mode, compiler_options, adjacency))
         if ckpt is not None:
             ckpt.close()
     variables = jax.tree.map(lambda *a: np.concatenate([np.asarray(b) for b in a]), *[p[0] for p in parts])
     h = np.concatenate([p[1] for p in parts], axis=2)  # (epochs, 4, F)
     return Fitted(name, variables, mean, std, {c: h[:, i, :].T for i, c in enumerate(CURVES)},
-                  np.concatenate([p[2] for p in parts]))
+                  np.concatenate([p[2] for p in parts]), None if adjacency is None else np.asarray(adjacency))
 
 
 def predict(fitted: Fitted, x, idx: np.ndarray, config: TrainConfig, n_classes: int = 4) -> np.ndarray:
     """Predicted classes (F, n) of trials idx (F, n) with each fold's best parameters."""
-    logits_fn = _make_fns(fitted.name, config, n_classes, 1)[-1]
+    logits_fn = _make_fns(fitted.name, config, n_classes, 1, adjacency=fitted.adjacency)[-1]
     lg = _eval_logits(logits_fn, fitted.variables, jnp.asarray(x, jnp.float32), np.asarray(idx),
                       jnp.asarray(fitted.mean), jnp.asarray(fitted.std), config.batch)
     return lg.argmax(-1)

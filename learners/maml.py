@@ -17,21 +17,34 @@ returns pure functions:
   other shots, before and after adaptation, per task.
 
 The task set is always an argument, never closed over (closing would embed
-it as a compile-time constant). Metrics are named `inner/*` and `outer/*`.
+it as a compile-time constant), and it is only used through its methods (see
+`EpisodeSource`), so this module imports nothing from `tasks/`. Metrics are
+named `inner/*` and `outer/*`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
-from tasks.taskset import TaskSet, normalise_episode, sample_episode
+
+class EpisodeSource(Protocol):
+    """What the meta-learners need of a task set (`tasks.taskset.TaskSet` is one, a pytree argument of the
+    jitted steps).
+
+    `sample_episode` returns an N-way K-shot episode: a flax struct with support_x (N, K·M, W, C),
+    support_y (N, K·M, T, D), query_x, query_y (N, Q·M, ...), task_ids (N,) and a method
+    `normalise(signal (mean, std), target (mean, std))`.
+    """
+
+    def sample_episode(self, key, task_pool, n_way: int, k_shot: int, windows_per_shot: int,
+                       shot_pool=None) -> Any: ...
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,11 +153,11 @@ class MAML:
                    "outer/query_loss": mean(query)}
         return mean(query), metrics
 
-    def episode(self, ts: TaskSet, train_tasks, train_shots, key, norm=None):
+    def episode(self, ts: EpisodeSource, train_tasks, train_shots, key, norm=None):
         """The outer epoch's N-way K-shot episode drawn with `key`, normalised by `norm` if given."""
         c = self.config
-        episode = sample_episode(key, ts, train_tasks, c.n_way, c.k_shot, c.windows_per_shot, train_shots)
-        return episode if norm is None else normalise_episode(episode, *norm)
+        episode = ts.sample_episode(key, train_tasks, c.n_way, c.k_shot, c.windows_per_shot, train_shots)
+        return episode if norm is None else episode.normalise(*norm)
 
     def update(self, state: MetaState, episode, weights=None):
         """One meta-gradient step on `episode` (see meta_loss for weights): (new state, metrics)."""
@@ -153,7 +166,7 @@ class MAML:
         metrics["outer/grad_norm"] = optax.tree.norm(grads)
         return MetaState(optax.apply_updates(state.params, updates), opt_state, state.epoch + 1), metrics
 
-    def outer_step(self, state: MetaState, ts: TaskSet, train_tasks, train_shots, key, norm=None):
+    def outer_step(self, state: MetaState, ts: EpisodeSource, train_tasks, train_shots, key, norm=None):
         """One outer epoch on an episode drawn with `key`: (new state, metrics).
 
         norm: optional (signal (mean, std), target (mean, std)) applied to the sampled windows, so that
@@ -164,7 +177,7 @@ class MAML:
             episode = jax.lax.with_sharding_constraint(episode, self.episode_sharding)
         return self.update(state, episode)
 
-    def evaluate(self, params, ts: TaskSet, test_tasks, key, test_shots=None, k_shot: int | None = None,
+    def evaluate(self, params, ts: EpisodeSource, test_tasks, key, test_shots=None, k_shot: int | None = None,
                  norm=None):
         """Fine-tune on k_shot support shots of every test task, query loss on its other shots.
 
@@ -173,8 +186,8 @@ class MAML:
         """
         c = self.config
         k = k_shot or c.k_shot
-        ep = sample_episode(key, ts, test_tasks, len(test_tasks), k, c.eval_windows_per_shot, test_shots)
-        ep = ep if norm is None else normalise_episode(ep, *norm)
+        ep = ts.sample_episode(key, test_tasks, len(test_tasks), k, c.eval_windows_per_shot, test_shots)
+        ep = ep if norm is None else ep.normalise(*norm)
 
         def per_task(sx, sy, qx, qy):
             p, _ = self.adapt(params, sx, sy)

@@ -19,8 +19,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from learners.maml import MAML, MetaState
-from tasks.taskset import Episode, TaskSet
+from learners.maml import MAML, EpisodeSource, MetaState
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,7 +42,7 @@ class GridMAML:
         state = self.base.init(params)
         return jax.tree.map(lambda a: jnp.broadcast_to(a, (len(self.shapes),) + a.shape), state)
 
-    def padded_episode(self, ts: TaskSet, train_tasks, train_shots, key, norm=None):
+    def padded_episode(self, ts: EpisodeSource, train_tasks, train_shots, key, norm=None):
         """(episode with leading C, weights (support (C, N, Bs), query (C, N, Bq), task (C, N)))."""
         eps = [m.episode(ts, train_tasks, train_shots, key, norm) for m in self.members]
         n = max(e.support_x.shape[0] for e in eps)
@@ -55,15 +54,15 @@ class GridMAML:
             return jnp.pad(a, widths + [(0, 0)] * (a.ndim - len(widths)))
 
         ones = lambda *shape: jnp.ones(shape, jnp.float32)  # noqa: E731
-        stacked = Episode(*(jnp.stack([pad(getattr(e, f), b) for e in eps])
-                            for f, b in (("support_x", bs), ("support_y", bs), ("query_x", bq), ("query_y", bq))),
-                          jnp.stack([pad(e.task_ids) for e in eps]))
+        stacked = eps[0].replace(**{f: jnp.stack([pad(getattr(e, f), b) for e in eps])
+                                    for f, b in (("support_x", bs), ("support_y", bs), ("query_x", bq),
+                                                 ("query_y", bq), ("task_ids", None))})
         weights = (jnp.stack([pad(ones(*e.support_x.shape[:2]), bs) for e in eps]),
                    jnp.stack([pad(ones(*e.query_x.shape[:2]), bq) for e in eps]),
                    jnp.stack([pad(ones(e.support_x.shape[0])) for e in eps]))
         return stacked, weights
 
-    def outer_step(self, state: MetaState, ts: TaskSet, train_tasks, train_shots, key, norm=None):
+    def outer_step(self, state: MetaState, ts: EpisodeSource, train_tasks, train_shots, key, norm=None):
         """One outer epoch of every configuration: (state (C, ...), metrics (C,))."""
         episode, weights = self.padded_episode(ts, train_tasks, train_shots, key, norm)
         return jax.vmap(self.base.update)(state, episode, weights)

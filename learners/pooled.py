@@ -17,8 +17,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from learners.maml import MAMLConfig, MetaState, mse
-from tasks.taskset import normalise_episode, sample_episode
+from learners.maml import EpisodeSource, MAMLConfig, MetaState, mse
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,10 +30,10 @@ class Pooled:
     def init(self, params) -> MetaState:
         return MetaState(params, self.opt.init(params), jnp.zeros((), jnp.int32))
 
-    def outer_step(self, state: MetaState, ts, train_tasks, train_shots, key, norm=None):
+    def outer_step(self, state: MetaState, ts: EpisodeSource, train_tasks, train_shots, key, norm=None):
         c = self.config
-        ep = sample_episode(key, ts, train_tasks, c.n_way, c.k_shot, c.windows_per_shot, train_shots)
-        ep = ep if norm is None else normalise_episode(ep, *norm)
+        ep = ts.sample_episode(key, train_tasks, c.n_way, c.k_shot, c.windows_per_shot, train_shots)
+        ep = ep if norm is None else ep.normalise(*norm)
         x = jnp.concatenate([ep.support_x, ep.query_x], 1).reshape((-1,) + ep.query_x.shape[2:])
         y = jnp.concatenate([ep.support_y, ep.query_y], 1).reshape((-1,) + ep.query_y.shape[2:])
         loss, grads = jax.value_and_grad(lambda p: self.loss(self.predict(p, x), y))(state.params)

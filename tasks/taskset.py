@@ -4,6 +4,11 @@ Every task distribution — simulated exo3 users × movements, NinaPro subjects 
 movements — is a `TaskSet`: per task and shot (repetition) one fused input
 stream and its target stream, padded to a common length. Episodes gather
 windows by index inside jit; no window array is ever materialised.
+
+The learners never import this module: they take a task set as data and draw
+from it through its methods (`ts.sample_episode(...)`, `episode.normalise(...)`),
+so `learners/` stays independent of `tasks/` (the import contracts in
+pyproject.toml).
 """
 
 from __future__ import annotations
@@ -41,6 +46,11 @@ class TaskSet:
     def n_shots(self) -> int:
         return self.signals.shape[1]
 
+    def sample_episode(self, key, task_pool, n_way: int, k_shot: int, windows_per_shot: int,
+                       shot_pool=None) -> Episode:
+        """`sample_episode(key, self, ...)`: the method the learners call."""
+        return sample_episode(key, self, task_pool, n_way, k_shot, windows_per_shot, shot_pool)
+
 
 @struct.dataclass
 class Episode:
@@ -55,6 +65,10 @@ class Episode:
     query_x: jax.Array
     query_y: jax.Array
     task_ids: jax.Array
+
+    def normalise(self, sig_stats, tgt_stats) -> Episode:
+        """`normalise_episode(self, sig_stats, tgt_stats)`: the method the learners call."""
+        return normalise_episode(self, sig_stats, tgt_stats)
 
 
 def from_streams(streams: list[list[tuple[np.ndarray, np.ndarray]]], window: int, horizon: int,

@@ -19,7 +19,7 @@ from tasks import eeg_synth
 @pytest.mark.parametrize("name", NAMES)
 def test_decoder_shapes_train_and_eval(name):
     x = jax.random.normal(jax.random.PRNGKey(0), (3, 22, 500))
-    model = make_decoder(name)
+    model = make_decoder(name, adjacency=EEG.adjacency())
     # jitted throughout: op by op, the initialisation and the forward passes take longer
     v = jax.jit(lambda k, x: model.init(k, x, train=False))({"params": jax.random.PRNGKey(1),
                                                                "dropout": jax.random.PRNGKey(2)}, x)
@@ -48,7 +48,8 @@ def test_gradient_matches_finite_differences(name):
     with jax.enable_x64(True):
         x = jax.random.normal(jax.random.PRNGKey(0), (2, 22, 300), jnp.float64)
         y = jnp.array([1, 3])
-        model = make_decoder(name, dropout=0.0, **({"lstm_dtype": jnp.float64} if name == "cnn_lstm" else {}))
+        model = make_decoder(name, dropout=0.0, adjacency=EEG.adjacency(),
+                             **({"lstm_dtype": jnp.float64} if name == "cnn_lstm" else {}))
         v = jax.tree.map(lambda a: a.astype(jnp.float64),
                          jax.jit(lambda k, x: model.init(k, x, train=False))(jax.random.PRNGKey(1), x))
 
@@ -165,3 +166,23 @@ def test_bad_config_errors():
         ET.TrainConfig(optimizer="sgd")
     with pytest.raises(ValueError, match="unknown EEG decoder"):
         make_decoder("eegnet2")
+
+
+def test_astgcn_takes_the_electrode_graph_as_an_argument():
+    """The montage is data: ASTGCN refuses to run without its graph or with one of the wrong size, uses the
+    graph it is given, and a `Fitted` rebuilds the decoder with the graph it was trained with."""
+    with pytest.raises(ValueError, match="electrode graph"):
+        make_decoder("astgcn")
+    x = jax.random.normal(jax.random.PRNGKey(0), (2, 22, 200))
+    with pytest.raises(ValueError, match=r"\(22, 22\) electrode graph"):
+        make_decoder("astgcn", adjacency=EEG.adjacency()[:21, :21]).init(jax.random.PRNGKey(1), x)
+    graph = EEG.adjacency()
+    model = make_decoder("astgcn", adjacency=graph)
+    v = jax.jit(lambda k, x: model.init(k, x, train=False))(jax.random.PRNGKey(1), x)
+    fwd = jax.jit(lambda m, v, x: m.apply(v, x, train=False), static_argnums=0)
+    other = fwd(make_decoder("astgcn", adjacency=np.zeros_like(graph)), v, x)
+    assert not np.allclose(fwd(model, v, x), other)  # the graph given is the graph used
+    fitted = ET.Fitted("astgcn", jax.tree.map(lambda a: a[None], dict(v)), np.zeros((1, 22), np.float32),
+                       np.ones((1, 22), np.float32), {}, np.zeros(1, int), graph)
+    pred = ET.predict(fitted, x, np.array([[0, 1]]), ET.TrainConfig(batch=2))
+    np.testing.assert_array_equal(pred[0], np.asarray(fwd(model, v, x)).argmax(-1))

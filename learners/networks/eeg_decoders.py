@@ -2,8 +2,9 @@
 
 Each module maps a batch of standardised trials x (B, C, W) to class logits (B, n_classes), with batch norm
 and dropout switched by `train` (call with `mutable=["batch_stats"]` and a "dropout" rng while training).
-`make_decoder(name, n_classes, n_channels)` builds one; `max_norm(name, params)` applies EEGNet's weight
-constraints after an update (identity for the others).
+`make_decoder(name, n_classes, adjacency=..., **hparams)` builds one; `max_norm(name, params)` applies EEGNet's
+weight constraints after an update (identity for the others). ASTGCN's electrode graph is an argument (the
+montage is data: `tasks.eeg.adjacency()` for BCI IV 2a), so this module imports nothing from `tasks/`.
 
 - `eegnet` (Lawhern et al. 2018, v4; the published sizes F1 = 8, D = 2, F2 = 16, temporal kernel 64,
   separable kernel 16, pools 4 and 8): temporal conv → BN → depthwise spatial conv (C × 1, max-norm 1) → BN →
@@ -27,8 +28,6 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-from tasks.eeg import adjacency
 
 NAMES = ("eegnet", "astgcn", "cnn_lstm")
 _BN = {"momentum": 0.99, "epsilon": 1e-3}  # Keras's defaults, as the published models used
@@ -129,6 +128,9 @@ class ASTGCNBlock(nn.Module):
 
 
 class ASTGCN(nn.Module):
+    """adjacency: the montage's (C, C) electrode graph as nested tuples (hashable; `make_decoder` converts an
+    array), the fixed part of the adaptive adjacency."""
+
     n_classes: int = 4
     filters: int = 16
     kernel: int = 25
@@ -136,10 +138,15 @@ class ASTGCN(nn.Module):
     features: int = 32
     embed: int = 8
     dropout: float = 0.5
+    adjacency: tuple = ()
 
     @nn.compact
     def __call__(self, x, train: bool = False):
         n = x.shape[1]
+        graph = np.asarray(self.adjacency, np.float32)
+        if graph.shape != (n, n):
+            raise ValueError(f"ASTGCN needs the ({n}, {n}) electrode graph of the input's {n} channels, got "
+                             f"{graph.shape}: make_decoder('astgcn', adjacency=tasks.eeg.adjacency()) for BCI IV 2a")
         h = nn.Conv(self.filters, (1, self.kernel), padding="SAME", use_bias=False)(x[..., None])
         h = nn.BatchNorm(use_running_average=not train, **_BN)(h)
         b, _, w, f = h.shape
@@ -147,7 +154,7 @@ class ASTGCN(nn.Module):
         h = jnp.log(jnp.mean(h[:, :, :w].reshape(b, n, w // self.pool, self.pool, f) ** 2, axis=3) + 1e-6)
         e1 = self.param("e1", nn.initializers.normal(0.1), (n, self.embed))
         e2 = self.param("e2", nn.initializers.normal(0.1), (n, self.embed))
-        adj = jnp.asarray(adjacency()[:n, :n], jnp.float32) + jax.nn.softmax(nn.relu(e1 @ e2.T), axis=1)
+        adj = jnp.asarray(graph) + jax.nn.softmax(nn.relu(e1 @ e2.T), axis=1)
         for i in range(2):
             h = ASTGCNBlock(self.features, name=f"block{i}")(h, adj)
         h = nn.Dropout(self.dropout, deterministic=not train)(h.mean(axis=2).reshape(h.shape[0], -1))
@@ -176,10 +183,17 @@ class CNNLSTM(nn.Module):
         return nn.Dense(self.n_classes)(h.reshape(h.shape[0], -1))
 
 
-def make_decoder(name: str, n_classes: int = 4, **hparams) -> nn.Module:
+def make_decoder(name: str, n_classes: int = 4, adjacency=None, **hparams) -> nn.Module:
+    """One of NAMES. adjacency: the (C, C) electrode graph, required by ASTGCN and ignored by the others (so
+    callers that train any decoder can always pass it)."""
     table = {"eegnet": EEGNet, "astgcn": ASTGCN, "cnn_lstm": CNNLSTM}
     if name not in table:
         raise ValueError(f"unknown EEG decoder {name!r}; choose from {', '.join(NAMES)}")
+    if name == "astgcn":
+        if adjacency is None:
+            raise ValueError("ASTGCN needs the montage's electrode graph: make_decoder('astgcn', "
+                             "adjacency=tasks.eeg.adjacency()) for BCI IV 2a")
+        hparams["adjacency"] = tuple(map(tuple, np.asarray(adjacency, np.float64).tolist()))
     return table[name](n_classes=n_classes, **hparams)
 
 
