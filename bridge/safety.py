@@ -21,6 +21,7 @@ import numpy as np
 
 PRESSURE_CEILING_PSI = 100.0  # no setting may allow more: beyond the regulators' range, and far beyond float32's
 JOINT_RANGE_DEG = 360.0  # a joint limit beyond ±this is not an angle of the exoskeleton
+VELOCITY_CEILING_DPS = 1000.0  # a velocity limit above this limits nothing a wearer's arm does
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,8 +36,9 @@ class Limits:
         if not 0 < self.max_pressure_psi <= PRESSURE_CEILING_PSI:
             raise ValueError(f"max_pressure_psi must be in (0, {PRESSURE_CEILING_PSI:g}] psi, "
                              f"got {self.max_pressure_psi}")
-        if not 0 < self.max_velocity_dps < math.inf:
-            raise ValueError(f"max_velocity_dps must be positive and finite, got {self.max_velocity_dps}")
+        if not 0 < self.max_velocity_dps <= VELOCITY_CEILING_DPS:
+            raise ValueError(f"max_velocity_dps must be in (0, {VELOCITY_CEILING_DPS:g}] deg/s, "
+                             f"got {self.max_velocity_dps}")
         lo, hi = np.asarray(self.joint_lo_deg, float), np.asarray(self.joint_hi_deg, float)
         if lo.shape != (3,) or hi.shape != (3,):
             raise ValueError(f"joint_lo_deg and joint_hi_deg need 3 angles each, got {self.joint_lo_deg} / "
