@@ -13,11 +13,12 @@ activation-modulated band-limited noise, with fatigue (amplitude up, spectrum
 down) growing through each session, crosstalk between neighbouring
 electrodes, electrode shifts of up to 10 mm between the 4 sessions, 50 Hz
 mains interference and sensor noise. Gyroscopes come from MJX's gyro sensors
-(±250 dps) resampled to 148.148 Hz; encoders at 500 Hz.
+(±250 dps) resampled to 148.148 Hz; encoders at 500 Hz, quantised to the study's HEDM-5500
+(4096 counts per revolution).
 
-`make_dataset(config, key)` returns a `MyoDataset`: the fused, processed
-TaskSet (signals N × 21: 9 EMG envelopes, 9 gyro channels, 3 encoders at the
-EMG rate; targets: the 3 joint angles) plus per-task metadata and, on
+`make_dataset(config, key)` returns a `MyoDataset`: the fused TaskSet of the causal
+pipeline (`signals.StreamingFeatures`; signals N × 21: 9 EMG envelopes, 9 gyro channels, 3 encoders at the
+EMG rate; targets: the 3 encoder angles) plus per-task metadata and, on
 request, the raw streams. Deterministic from the key.
 """
 
@@ -75,9 +76,40 @@ class MyoConfig:
     gain_spread: float = 0.7  # log-normal spread of users' muscle gains
     mains_mv: float = 0.01
     noise_mv: float = 0.01
+    encoder_cpr: int = 4096  # HEDM-5500 B12: 1024 cycles/rev, quadrature-decoded ×4 → 0.088° steps
+    envelope_hz: float = 5.0  # the study's EMG envelope low-pass (causal, 4th order: ~85 ms delay)
+    envelope_order: int = 4
     window: int = 481  # 250 ms at 1925.125 Hz
-    horizon: int = 100  # future target samples (52 ms) ...
-    target_stride: int = 20  # ... of which every 20th: T = 5
+    horizon_ms: float = 52.0  # time from a window's last sample to its last target (the study's T = 5 × 20)
+    n_targets: int = 5  # targets evenly spaced over the horizon, the last at horizon_ms
+
+    def __post_init__(self):
+        if not self.horizon_ms > 0 or self.n_targets < 1:
+            raise ValueError(f"horizon_ms must be > 0 and n_targets >= 1, got {self.horizon_ms}, {self.n_targets}")
+        if self.target_stride < 1:
+            raise ValueError(f"horizon_ms={self.horizon_ms} is shorter than {self.n_targets} EMG samples")
+
+    @property
+    def target_stride(self) -> int:
+        """EMG samples between consecutive targets."""
+        return horizon_samples(self.horizon_ms, self.n_targets)[1]
+
+    @property
+    def horizon(self) -> int:
+        """EMG samples from a window's last sample to its last target (n_targets × target_stride)."""
+        return horizon_samples(self.horizon_ms, self.n_targets)[0]
+
+
+def horizon_samples(horizon_ms: float, n_targets: int = 5) -> tuple[int, int]:
+    """(horizon, target stride) in EMG samples for targets evenly spaced up to `horizon_ms` ahead."""
+    stride = int(round(horizon_ms * 1e-3 * S.EMG_HZ / n_targets))
+    return stride * n_targets, stride
+
+
+def encoder_reading(q: np.ndarray, cpr: int) -> np.ndarray:
+    """What an incremental encoder of `cpr` counts per revolution reads for joint angles q (rad): q quantised."""
+    step = 2 * np.pi / cpr
+    return (np.round(np.asarray(q, np.float64) / step) * step).astype(np.float32)
 
 
 def default_config() -> MyoConfig:
@@ -228,13 +260,16 @@ def _emg(rng, tau_h, fs_sim, n_emg, traits, fatigue, session, cfg: MyoConfig) ->
     return (emg + mains + cfg.noise_mv * rng.normal(size=emg.shape)).astype(np.float32)
 
 
-def process_repetition(emg, gyro, enc) -> tuple[np.ndarray, np.ndarray]:
-    """The study's pipeline on one repetition → fused (N, 21) signal and (N, 3) joint-angle target at EMG rate."""
-    n = len(emg)
-    env = S.emg_envelope(emg)
-    gyr = S.resample_to(S.imu_lowpass(gyro), S.IMU_HZ, S.EMG_HZ, n)
-    q = S.resample_to(enc, S.ENCODER_HZ, S.EMG_HZ, n)
-    return np.concatenate([env, gyr, q], axis=1), q
+def feature_options(cfg: MyoConfig) -> dict:
+    """`signals.StreamingFeatures` keyword arguments of a configuration (the same offline and online)."""
+    return {"envelope_hz": cfg.envelope_hz, "envelope_order": cfg.envelope_order}
+
+
+def process_repetition(emg, gyro, enc, cfg: MyoConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The causal pipeline (`signals.StreamingFeatures`) on one repetition → fused (N, 21) signal and (N, 3)
+    joint-angle target at the EMG rate: the encoder reading held onto EMG time (the last three signal columns)."""
+    fused = S.causal_features(emg, gyro, enc, **feature_options(cfg or default_config()))
+    return fused, fused[:, -3:].copy()
 
 
 def make_dataset(config: MyoConfig | None = None, key=None, keep_raw: bool = False, progress=None) -> MyoDataset:
@@ -283,9 +318,9 @@ def make_dataset(config: MyoConfig | None = None, key=None, keep_raw: bool = Fal
         emg = _emg(rep_rng, tau[i, :n500], 1 / robot.dt, n_emg, tr, fatigue, session, cfg)
         t_imu = np.arange(int(n500 * robot.dt * S.IMU_HZ)) / S.IMU_HZ
         gyr = np.stack([np.interp(t_imu, np.arange(n500) * robot.dt, gyro[i, :n500, k]) for k in range(9)], 1)
-        enc = q[i, :n500]
+        enc = encoder_reading(q[i, :n500], cfg.encoder_cpr)
         task = u * len(MOVEMENTS) + mv
-        streams[task][r] = process_repetition(emg, gyr, enc)
+        streams[task][r] = process_repetition(emg, gyr, enc, cfg)
         if keep_raw:
             raw[task][r] = {"emg": emg, "gyro": gyr.astype(np.float32), "encoders": enc, "fatigue": fatigue,
                             "session": session}

@@ -83,24 +83,39 @@ def user_model(robot, user: dict, traits: dict, load_kg: float):
     return model.tree_replace({**{k: getattr(model, k)[0] for k in fields}, "opt.gravity": gravity})
 
 
-def _tail(x: np.ndarray, fs: float, n: int) -> np.ndarray:
-    """(len, C) sampled at fs, newest last → (n, C) at the EMG rate ending at the same instant (linear)."""
-    t_in = (np.arange(len(x)) - (len(x) - 1)) / fs
-    t_out = (np.arange(n) - (n - 1)) / S.EMG_HZ
-    return np.stack([np.interp(t_out, t_in, x[:, c]) for c in range(x.shape[1])], axis=1)
+class OnlineFeatures:
+    """The decoder's fused input, online: `push(emg (n, 9) mV, gyro (m, G) deg/s, encoders (k, 3) deg)` with the
+    samples that arrived since the last call → the newest window (window, 21), or None until `window` EMG samples
+    have arrived. The same `signals.StreamingFeatures` as the offline generator (`myo.process_repetition`), so
+    from the stream's first sample on, every window equals the offline window ending at the same sample.
+    """
+
+    def __init__(self, cfg: myo.MyoConfig | None = None, window: int | None = None):
+        cfg = cfg or myo.default_config()
+        self.stream = S.StreamingFeatures(**myo.feature_options(cfg))
+        self.buf = np.zeros((window or cfg.window, 21), np.float32)
+        self.n = 0
+
+    def push(self, emg, gyro, encoders_deg) -> np.ndarray | None:
+        rows = self.stream.push(emg, gyro, np.deg2rad(np.asarray(encoders_deg, np.float64)))
+        w = len(self.buf)
+        self.buf = np.concatenate([self.buf, rows])[-w:]
+        self.n += len(rows)
+        return self.buf.copy() if self.n >= w else None
 
 
 def window_features(emg: np.ndarray, gyro: np.ndarray, encoders_deg: np.ndarray, window: int = 481) -> np.ndarray:
-    """The decoder's fused input (window, 21) from the newest buffered samples, as `myo.process_repetition`
-    makes it offline: 9 EMG envelopes, 9 low-passed gyroscope channels, 3 joint angles (rad) at the EMG rate.
+    """The fused input (window, 21) from buffered streams (newest sample last, all three ending at the same
+    instant): one fresh causal pass (`signals.StreamingFeatures`) over the buffers, its newest `window` rows.
 
-    emg (N, 9) raw mV at 1925.125 Hz (N ≥ window; ~1 s recommended: the zero-phase filters run over the whole
-    buffer, so only its newest edge differs from offline processing), gyro (Na, 9) deg/s at 148.148 Hz,
-    encoders_deg (Nq, 3) at 500 Hz.
+    emg (N, 9) raw mV at 1925.125 Hz (N ≥ window; ~1 s lets the envelope filter settle), gyro (Na, 9) deg/s at
+    148.148 Hz, encoders_deg (Nq, 3) at 500 Hz. `OnlineFeatures` carries the filters' state instead and so
+    equals the offline pipeline exactly.
     """
     if len(emg) < window:
         raise ValueError(f"need at least {window} EMG samples, got {len(emg)}")
-    env = S.emg_envelope(emg)[-window:]
-    gyr = _tail(S.imu_lowpass(gyro), S.IMU_HZ, window)
-    q = _tail(np.deg2rad(encoders_deg), S.ENCODER_HZ, window)
-    return np.concatenate([env, gyr, q], axis=1).astype(np.float32)
+    # align the slower streams' start with the EMG buffer's start: drop their older samples
+    span = len(emg) / S.EMG_HZ
+    gyro = gyro[max(0, len(gyro) - int(np.ceil(span * S.IMU_HZ))):]
+    encoders_deg = encoders_deg[max(0, len(encoders_deg) - int(np.ceil(span * S.ENCODER_HZ))):]
+    return OnlineFeatures(window=window).push(emg, gyro, encoders_deg)

@@ -1,8 +1,13 @@
-"""The myoelectric study's signal pipeline as reusable pure functions.
+"""The myoelectric study's signal pipeline: causal streaming features, z-score, windows.
 
-Offline filtering uses zero-phase scipy.signal second-order sections (the
-recorded streams are processed whole before windows are cut); windowing is
-pure JAX: windows are gathered by index inside jit and never materialised.
+`StreamingFeatures` is the one feature extractor, offline and online: causal
+Butterworth second-order sections (`scipy.signal.sosfilt` with its state
+carried from chunk to chunk) and a zero-order-hold resampler onto EMG time
+(each EMG sample takes the newest IMU / encoder sample at or before it), so a
+window's features never depend on a sample after the window ends, and a
+repetition processed whole or chunk by chunk gives the same features.
+Windowing is pure JAX: windows are gathered by index inside jit and never
+materialised.
 
 Rates of the study's hardware (Delsys Trigno): EMG 1925.125 Hz, IMU 148.148 Hz,
 encoders 500 Hz. A 250 ms window at the EMG rate is 481 samples, read every 30
@@ -44,24 +49,71 @@ def _butter(order: int, cutoff, btype: str, fs: float) -> np.ndarray:
     return scipy.signal.butter(order, cutoff, btype=btype, fs=fs, output="sos")
 
 
-def emg_envelope(raw: np.ndarray, fs: float = EMG_HZ, band=(20.0, 450.0), envelope_hz: float = 5.0) -> np.ndarray:
-    """Raw EMG (T, C) → band-pass, full-wave rectification, low-pass envelope (T, C)."""
-    x = scipy.signal.sosfiltfilt(bandpass_sos(fs, *band), np.asarray(raw, np.float64), axis=0)
-    env = scipy.signal.sosfiltfilt(lowpass_sos(fs, envelope_hz), np.abs(x), axis=0)
-    return np.maximum(env, 0.0).astype(np.float32)
+class StreamingFeatures:
+    """Raw EMG (mV), gyroscope (deg/s) and encoder (rad) chunks → the fused (n, 9 + G + 3) input at the EMG rate.
+
+    EMG: band-pass (`band`), full-wave rectification, low-pass envelope (`envelope_hz`, order
+    `envelope_order`; the study's 4th-order 5 Hz delays the envelope by about 85 ms); IMU: low-pass
+    (`imu_hz`); every filter causal, its state kept between calls. IMU and encoder samples are held onto EMG
+    time: EMG sample i (time i / EMG_HZ) takes input sample floor(i · fs_in / EMG_HZ), or the newest one
+    received when that has not arrived yet. The IMU filter starts from the steady state of its first sample,
+    the EMG filters from rest.
+
+    `push(emg (n, 9), gyro (m, G), enc (k, 3))` → fused rows (n, 9 + G + 3) of the n new EMG samples; the
+    chunks of one call cover the same stretch of time (any split of a stream gives the same rows, to float
+    rounding). The encoder columns (the last three) are the measured joint angles.
+    """
+
+    def __init__(self, band=(20.0, 450.0), envelope_hz: float = 5.0, envelope_order: int = 4, imu_hz: float = 5.0):
+        self.band_sos = bandpass_sos(EMG_HZ, *band)
+        self.env_sos = lowpass_sos(EMG_HZ, envelope_hz, envelope_order)
+        self.imu_sos = lowpass_sos(IMU_HZ, imu_hz)
+        self.zi_band = self.zi_env = self.zi_imu = None
+        self.n_emg = 0
+        self.hold = {"imu": _Hold(IMU_HZ), "enc": _Hold(ENCODER_HZ)}
+
+    def push(self, emg, gyro, enc) -> np.ndarray:
+        emg, gyro, enc = (np.asarray(a, np.float64) for a in (emg, gyro, enc))
+        for name, a in (("emg", emg), ("gyro", gyro), ("enc", enc)):
+            if a.ndim != 2:
+                raise ValueError(f"{name} must be (samples, channels), got shape {a.shape}")
+        if self.zi_band is None:
+            self.zi_band = np.zeros((self.band_sos.shape[0], 2, emg.shape[1]))
+            self.zi_env = np.zeros((self.env_sos.shape[0], 2, emg.shape[1]))
+        x, self.zi_band = scipy.signal.sosfilt(self.band_sos, emg, axis=0, zi=self.zi_band)
+        env, self.zi_env = scipy.signal.sosfilt(self.env_sos, np.abs(x), axis=0, zi=self.zi_env)
+        if len(gyro):
+            if self.zi_imu is None:
+                self.zi_imu = scipy.signal.sosfilt_zi(self.imu_sos)[:, :, None] * gyro[0]
+            gyro, self.zi_imu = scipy.signal.sosfilt(self.imu_sos, gyro, axis=0, zi=self.zi_imu)
+        idx = self.n_emg + np.arange(len(emg))
+        self.n_emg += len(emg)
+        gyr = self.hold["imu"].push(gyro, idx)
+        q = self.hold["enc"].push(enc, idx)
+        return np.concatenate([np.maximum(env, 0.0), gyr, q], axis=1).astype(np.float32)
 
 
-def imu_lowpass(gyro: np.ndarray, fs: float = IMU_HZ, cutoff: float = 5.0) -> np.ndarray:
-    """IMU channels (T, C) → the study's 5 Hz zero-phase low-pass."""
-    return scipy.signal.sosfiltfilt(lowpass_sos(fs, cutoff), np.asarray(gyro, np.float64), axis=0).astype(np.float32)
+class _Hold:
+    """Zero-order hold of a stream at fs onto EMG sample indices (causal: never a sample after the index's time)."""
+
+    def __init__(self, fs: float):
+        self.fs, self.base, self.buf = fs, 0, None  # buf[j] is input sample base + j
+
+    def push(self, x: np.ndarray, emg_idx: np.ndarray) -> np.ndarray:
+        self.buf = x if self.buf is None else np.concatenate([self.buf, x])
+        if self.buf is None or not len(self.buf):
+            raise ValueError("a stream must deliver a sample before the first EMG sample it is held onto")
+        j = np.floor(emg_idx * (self.fs / EMG_HZ) + 1e-9).astype(np.int64) - self.base
+        j = np.clip(j, 0, len(self.buf) - 1)
+        out = self.buf[j]
+        keep = int(j[-1]) if len(j) else 0
+        self.buf, self.base = self.buf[keep:], self.base + keep
+        return out
 
 
-def resample_to(x: np.ndarray, fs_in: float, fs_out: float, n_out: int) -> np.ndarray:
-    """Linear interpolation of (T, C) sampled at fs_in onto n_out samples at fs_out (upsampling)."""
-    x = np.asarray(x, np.float64)
-    t_in = np.arange(x.shape[0]) / fs_in
-    t_out = np.arange(n_out) / fs_out
-    return np.stack([np.interp(t_out, t_in, x[:, c]) for c in range(x.shape[1])], axis=1).astype(np.float32)
+def causal_features(emg, gyro, enc, **options) -> np.ndarray:
+    """One whole recording through a fresh `StreamingFeatures(**options)`: (len(emg), 9 + G + 3)."""
+    return StreamingFeatures(**options).push(emg, gyro, enc)
 
 
 def zscore_fit(x: np.ndarray, axis=0, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
@@ -86,13 +138,13 @@ def window_starts(length: int, window: int, horizon: int, stride: int = STRIDE_S
 def gather_windows(signal, targets, starts, window: int, horizon: int, target_stride: int = 1):
     """Windows (M, window, C) and future targets (M, horizon // target_stride, D) at `starts` (M,).
 
-    `signal` (L, C) and `targets` (L, D) are one stream; a target block starts
-    right after its window ends. Works under jit and vmap (dynamic slices).
+    `signal` (L, C) and `targets` (L, D) are one stream; the targets are the samples target_stride,
+    2·target_stride, …, horizon samples after the window's last sample. Works under jit and vmap.
     """
 
     def one(s):
         w = lax.dynamic_slice_in_dim(signal, s, window, axis=0)
-        y = lax.dynamic_slice_in_dim(targets, s + window, horizon, axis=0)[::target_stride]
+        y = lax.dynamic_slice_in_dim(targets, s + window, horizon, axis=0)[target_stride - 1 :: target_stride]
         return w, y
 
     return vmap(one)(starts)

@@ -4,6 +4,7 @@ import jax
 import myo_gap
 import numpy as np
 import pytest
+import scipy.signal
 
 from tasks import myo, myo_cache
 from tasks import signals as S
@@ -42,18 +43,23 @@ def test_only_the_moving_joints_move(ds):
     assert span[2] > 50 and span[0] < 10 and span[1] < 10
 
 
-def test_emg_onset_precedes_motion(ds):
-    leads = []
+def test_emg_onset_precedes_motion_by_each_users_electromechanical_delay(ds):
+    """Onsets measured offline as an analyst would (a zero-phase envelope: this is a property of the data, not
+    of the causal pipeline the decoders see)."""
+    sos = scipy.signal.butter(4, 10.0, fs=S.EMG_HZ, output="sos")
+    leads, emds = [], []
     for user in range(8):
         r = ds.raw[user * 14][0]  # elbow flexion, unloaded
-        env = S.emg_envelope(r["emg"])[:, 0]  # biceps
+        env = scipy.signal.sosfiltfilt(sos, np.abs(r["emg"][:, 0]))  # biceps
         t_env = np.arange(len(env)) / S.EMG_HZ
         base, peak = np.median(env[: int(0.1 * S.EMG_HZ)]), env.max()
         emg_on = t_env[np.argmax(env > base + 0.2 * (peak - base))]
         q = r["encoders"][:, 2]
         move_on = np.argmax(np.abs(q - q[0]) > np.deg2rad(2.0)) / S.ENCODER_HZ
         leads.append(move_on - emg_on)
+        emds.append(myo.user_traits(ds.users[user], myo.small_config())["emd"])
     assert np.all(np.array(leads) > 0.02), leads
+    assert np.corrcoef(leads, emds)[0, 1] > 0.5, (leads, emds)
 
 
 def test_fatigue_grows_within_each_session_and_sessions_cover_all_movements(ds):
