@@ -20,6 +20,7 @@ import dataclasses
 import functools
 import pathlib
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -221,6 +222,9 @@ def fit(name: str, x, y, stacked: dict, config: TrainConfig, key, n_classes: int
         raise ValueError(f"fold_mode must be 'vmap' or 'loop', got {fold_mode!r}")
     if epoch_mode not in ("host", "scan"):
         raise ValueError(f"epoch_mode must be 'host' or 'scan', got {epoch_mode!r}")
+    chex.assert_rank(x, 3)  # (trials, channels, samples)
+    chex.assert_shape(y, (x.shape[0],))
+    chex.assert_tree_all_finite(x)  # one pass on the host; a NaN trial would poison every fold's statistics
     x = jnp.asarray(x, jnp.float32)
     y = jnp.asarray(y, jnp.int32)
     mean, std = fold_statistics(np.asarray(x), stacked)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -65,6 +66,7 @@ def fit(x: np.ndarray, y: np.ndarray, config: GaitTrainConfig = GaitTrainConfig(
     x, y = np.asarray(x, np.float32), np.asarray(y, np.int32)
     if x.ndim != 3 or y.shape != x.shape[:1]:
         raise ValueError(f"expected windows x (N, W, F) and labels y (N,), got {x.shape} and {y.shape}")
+    chex.assert_tree_all_finite(x)
     if set(np.unique(y)) - {0, 1}:
         raise ValueError(f"labels must be 0 or 1 (drop the unlabelled -1 samples first), got {np.unique(y)}")
     n_val = int(round(config.val_fraction * len(x)))

@@ -28,6 +28,7 @@ import dataclasses
 from collections.abc import Callable
 from typing import Any, Protocol
 
+import chex
 import jax
 import jax.numpy as jnp
 import optax
@@ -119,6 +120,7 @@ class MAML:
     def adapt(self, params, x, y, steps: int | None = None, w=None):
         """Inner loop on one task's support set x (B, W, C), y (B, T, D), window weights w (B,) or None:
         (adapted params, losses (steps,))."""
+        chex.assert_equal_shape_prefix([x, y] if w is None else [x, y, w], 1)  # at trace time: free
 
         def body(carry, _):
             p, s = carry
@@ -141,13 +143,18 @@ class MAML:
         learners.maml_grid): padding gets weight 0 and the loss is that of the unpadded episode.
         """
         sw, qw, tw = weights if weights is not None else (None, None, None)
+        sx, sy, qx, qy = episode.support_x, episode.support_y, episode.query_x, episode.query_y
+        chex.assert_rank([sx, sy, qx, qy], 4)  # (N, windows, W, C) and (N, windows, T, D), checked at trace time
+        chex.assert_equal_shape_prefix([sx, sy], 2)
+        chex.assert_equal_shape_prefix([qx, qy], 2)
+        chex.assert_equal_shape_prefix([sx, qx], 1)
 
         def per_task(sx, sy, qx, qy, sw, qw):
             p, inner = self.adapt(params, sx, sy, w=sw)
             return self.task_loss(p, qx, qy, qw), inner
 
         query, inner = jax.vmap(per_task, in_axes=(0, 0, 0, 0, None if sw is None else 0, None if qw is None else 0))(
-            episode.support_x, episode.support_y, episode.query_x, episode.query_y, sw, qw)
+            sx, sy, qx, qy, sw, qw)
         mean = jnp.mean if tw is None else (lambda v: jnp.sum(tw * v) / jnp.sum(tw))
         metrics = {"inner/first_loss": mean(inner[:, 0]), "inner/last_loss": mean(inner[:, -1]),
                    "outer/query_loss": mean(query)}

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import chex
 import jax
 import numpy as np
 
@@ -25,13 +26,15 @@ from learners.memory import check_fits
 def make_evaluator(maml: MAML, ts, pools, norm, key, targets_in_rad: bool = True) -> Callable:
     """params (S, ...) -> dict of per-seed lists after fine-tuning on every test task's support shots.
 
-    test/before, test/after: query MSE in z-scored units before / after adaptation; with targets in
-    radians also test/before_rmse_deg, test/after_rmse_deg. The same test episode (key) at every call.
+    test/before, test/after: query MSE in z-scored units before / after adaptation (test/*_per_task: per
+    test task); with targets in radians also test/before_rmse_deg, test/after_rmse_deg. The same test episode
+    (key) at every call.
     """
 
     def one(params, test_tasks, test_shots, norm, ts, key):
         r = maml.evaluate(params, ts, test_tasks, key, test_shots, norm=norm)
-        out = {"test/before": r["before"].mean(), "test/after": r["after"].mean()}
+        out = {"test/before": r["before"].mean(), "test/after": r["after"].mean(),
+               "test/before_per_task": r["before"], "test/after_per_task": r["after"]}
         if targets_in_rad:
             std = norm[1][1]
             out["test/before_rmse_deg"] = rmse_deg(r["before_per_dim"].mean(0), std)
@@ -77,6 +80,8 @@ def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: i
     (`learners.memory.check_fits`).
     """
     description = description or {}
+    chex.assert_tree_shape_prefix((params0, keys), (keys.shape[0],))  # one leading seed axis S on both
+    chex.assert_tree_all_finite((params0, norm))  # host-side, once: a NaN start would train NaN silently
     if checkpointer is not None and checkpointer.every % eval_every:
         raise ValueError(f"checkpoint interval {checkpointer.every} must be a multiple of eval_every {eval_every}")
     state = jax.vmap(learner.init)(params0)
