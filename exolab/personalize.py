@@ -8,7 +8,14 @@ steps. `--data ninapro`: the same protocol on NinaPro DB1 (meta-train on subject
 - maml: meta-trained, then adapted with the inner loop;
 - pooled: trained conventionally on the pooled training windows (the study's standalone model), tested as is
   ("standalone") and after the same inner-loop fine-tuning ("pooled+fine-tune");
-- scratch: a fresh network trained only on the new task's support shots (Adam, `scratch_steps`).
+- scratch: a fresh network trained only on the new task's support shots (Adam, `scratch_steps`);
+- maml, kinematics only: the same network, training and adaptation with every input channel but the three
+  encoder angles zeroed — what the EMG and IMU channels add is the gap between it and maml;
+- hold / constant velocity / constant acceleration: extrapolations of the window's own encoder channels
+  (`learners.kinematic_baselines`, fit length tuned on the training tasks).
+
+Every predictor is scored on the same query windows of the test tasks, in z-scored units and in degrees;
+the headline is maml against its kinematics-only twin, paired over test tasks (Wilcoxon signed-rank).
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import numpy as np
 
 from learners import export
 from learners.checkpoint import Checkpointer
+from learners.kinematic_baselines import make_baseline_evaluator, tune_fit
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.meta_train import make_evaluator, train
 from learners.networks.decoders import make_decoder, pooled_conv
@@ -46,6 +54,8 @@ class PersonalizeConfig:
     pooled_lr: float = 1e-3
     scratch_steps: int = 10
     scratch_lr: float = 1e-3
+    horizon_ms: float | None = None  # time to the last predicted sample (synthetic data; None: the dataset's)
+    kinematics_only: bool = True  # also train the kinematics-only decoder (the headline comparison)
     devices: int = 1  # split the seeds over this many devices (seeds must divide)
 
 
@@ -63,7 +73,12 @@ def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_
         ds = myo_cache.dataset(myo.small_config() if cfg.small_data else myo.default_config(), key,
                                progress=progress, log=log)
         split = myo.scenario_split(ds, scenario, seed=0)
-        return ds.tasks, split, {"source": "simulated exo3, 8 users × 14 movements × 5 repetitions",
+        ts = ds.tasks
+        if cfg.horizon_ms is not None:
+            horizon, stride = myo.horizon_samples(cfg.horizon_ms, ts.horizon // ts.target_stride)
+            ts = ts.replace(horizon=horizon, target_stride=stride)
+        return ts, split, {"kinematic_channels": [18, 19, 20], "horizon_ms": ts.horizon / myo.S.EMG_HZ * 1e3,
+                           "source": "simulated exo3, 8 users × 14 movements × 5 repetitions",
                                  "scenario": scenario, "targets": "3 joint angles (rad)",
                                  "targets_in_rad": True, "sample_hz": 1925.125,
                                  "stride_samples": 30}
@@ -77,7 +92,8 @@ def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_
         test_t = np.flatnonzero((subj > 10) & (mov > 9))
         every = np.arange(ts.n_shots)
         split = {"train_tasks": train_t, "test_tasks": test_t, "train_shots": every, "test_shots": every}
-        return ts, split, {"source": "NinaPro DB1 exercise 1", "scenario": "subjects 1-10 movements 1-9 → "
+        return ts, split, {"kinematic_channels": None, "horizon_ms": ts.horizon / ninapro.FS_HZ * 1e3,
+                           "source": "NinaPro DB1 exercise 1", "scenario": "subjects 1-10 movements 1-9 → "
                            "subjects 11-13 movements 10-12", "targets": "22 glove sensors (raw units)",
                            "targets_in_rad": False, "sample_hz": 100.0,
                            "stride_samples": 1}
@@ -126,13 +142,22 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
 
     histories, states = {}, {}
     pooled = make_pooled(mc, decoder_predict(dec.with_conv(pooled_conv(S))), lr=cfg.pooled_lr)
-    for name, learner in (("maml", maml), ("pooled", pooled)):
+    learners = [("maml", maml), ("pooled", pooled)]
+    kin = meta["kinematic_channels"]
+    evaluators = {}
+    if kin is not None and cfg.kinematics_only:
+        mask = jnp.zeros(ts.signals.shape[-1]).at[jnp.asarray(kin)].set(1.0)
+        maml_kin = make_maml(mc, lambda p, x: predict(p, x * mask))
+        learners.append(("maml_kinematics", maml_kin))
+        evaluators["maml_kinematics"] = make_evaluator(maml_kin, ts, pools, norm, jax.random.fold_in(key, 2),
+                                                       meta["targets_in_rad"])
+    for name, learner in learners:
         ckpt = Checkpointer(out / "checkpoints" / name, every=mc.eval_every)
         bar = progress_factory(name, mc.epochs) if progress_factory else None
         t = time.perf_counter()
         states[name], histories[name] = train(
             learner, params0, ts, pools, norm, keys, epochs=mc.epochs, eval_every=mc.eval_every,
-            evaluate=evaluate, checkpointer=ckpt, description=description | {"learner": name},
+            evaluate=evaluators.get(name, evaluate), checkpointer=ckpt, description=description | {"learner": name},
             progress=(lambda e, n, r, bar=bar: bar.update(e, r)) if bar else None, mesh=mesh)
         ckpt.close()
         if bar:
@@ -148,11 +173,17 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
         "pooled+fine-tune": _pick(histories["pooled"][-1], "after"),
         "scratch": _pick(scratch_eval(params0), "after"),
     }
+    if "maml_kinematics" in histories:
+        final["maml, kinematics only"] = _pick(histories["maml_kinematics"][-1], "after")
+    if kin is not None:
+        final |= _baselines(ts, split, pools, norm, st, key, kin, mc)
     maml_before = _pick(histories["maml"][-1], "before")
     meta_params = jax.tree.map(lambda a: a[0], states["maml"].params)
     adapted, timing = _adapt_and_time(maml, dec, meta_params, ts, split, st, key)
     results = {"meta": meta, "config": description, "final": final, "maml_before_adaptation": maml_before,
                "timing": timing, "histories": histories}
+    if "maml, kinematics only" in final:
+        results["headline"] = paired(final["maml"], final["maml, kinematics only"], "maml", "maml, kinematics only")
     _write_json(out / "results.json", results)
 
     export.save(out / "decoder", lambda w: dec.apply(adapted, (w - st[0][0]) / st[0][1]) * st[1][1] + st[1][0],
@@ -174,10 +205,41 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
 
 
 def _pick(record: dict, which: str) -> dict:
-    r = {"mse": record[f"test/{which}"]}
+    r = {"mse": record[f"test/{which}"], "per_task": record[f"test/{which}_per_task"]}
     if f"test/{which}_rmse_deg" in record:
         r["rmse_deg"] = record[f"test/{which}_rmse_deg"]
     return r
+
+
+BASELINE_NAMES = {"hold": "hold last encoder reading", "velocity": "constant velocity",
+                  "acceleration": "constant acceleration"}
+
+
+def _baselines(ts, split, pools, norm, st, key, channels, mc) -> dict:
+    """The encoder extrapolations scored on the learners' query windows; fit lengths tuned on training tasks."""
+    stride = ts.target_stride
+    offsets = np.arange(1, ts.horizon // stride + 1) * stride
+    evaluate = make_baseline_evaluator(ts, pools, norm, jax.random.fold_in(key, 2), channels, offsets,
+                                       k_shot=mc.k_shot, windows_per_shot=mc.eval_windows_per_shot)
+    out = {}
+    for kind, name in BASELINE_NAMES.items():
+        fit = tune_fit(ts, split["train_tasks"], split["train_shots"], st, jax.random.fold_in(key, 4), channels,
+                       offsets, kind)
+        r = evaluate(kind, fit)
+        out[name] = _pick(r, "after") | {"fit_samples": fit}
+    return out
+
+
+def paired(a: dict, b: dict, name_a: str, name_b: str) -> dict:
+    """Wilcoxon signed-rank test of a's against b's per-test-task loss (each task's mean over seeds)."""
+    import scipy.stats
+
+    x, y = (np.asarray(r["per_task"], float).mean(0) for r in (a, b))  # (S, n_test) → (n_test,)
+    test = scipy.stats.wilcoxon(x, y)
+    better = name_a if np.median(x - y) < 0 else name_b
+    return {"a": name_a, "b": name_b, "n_tasks": len(x), "median_difference": float(np.median(x - y)),
+            "tasks_a_better": int(np.sum(x < y)), "wilcoxon_statistic": float(test.statistic),
+            "p_value": float(test.pvalue), "better": better}
 
 
 def _one_shot(ts, split, st, key, maml):
@@ -219,20 +281,29 @@ def _ms(v) -> str:
 
 
 def format_summary(results: dict) -> str:
-    """Markdown table of the final test losses, adaptation time and inference latency."""
+    """Markdown table of every predictor's test loss, the headline paired test, adaptation time and latency."""
     m = results["meta"]
     deg = m["targets_in_rad"]
-    rows = ["| learner | query MSE (z-scored targets²) |" + (" joint-angle RMSE (deg) |" if deg else ""),
+    rows = ["| predictor | query MSE (z-scored targets²) |" + (" joint-angle RMSE (deg) |" if deg else ""),
             "|---|---|" + ("---|" if deg else "")]
     entries = [("maml, before adaptation", results["maml_before_adaptation"])] + list(results["final"].items())
     for name, r in entries:
         rows.append(f"| {name} | {_ms(r['mse'])} |" + (f" {_ms(r['rmse_deg'])} |" if "rmse_deg" in r else ""))
     t = results["timing"]
     best = min(results["final"], key=lambda k: np.mean(results["final"][k]["mse"]))
-    return "\n".join([
-        f"## Personalisation — {m['source']}; {m['scenario']}", "",
-        *rows, "",
-        f"Lowest test loss: **{best}**. Loss > 2 counts as a failed adaptation (the study's line).",
-        f"Adaptation ({results['config']['maml']['inner_steps']} inner steps on {t['support_windows']} windows of one "
-        f"shot): {t['adaptation_ms']:.1f} ms; single-window inference: {t['inference_ms']:.2f} ms ({t['device']}).",
-    ])
+    seeds = results["config"]["seeds"]
+    lines = [f"## Personalisation — {m['source']}; {m['scenario']}", "",
+             f"Targets {m['horizon_ms']:.0f} ms ahead (the last of {m.get('n_targets', 5)}); "
+             f"{seeds} seed{'s' if seeds > 1 else ''} (mean ± SD over seeds); "
+             f"{len(np.ravel(results['final']['maml']['per_task'][0]))} test tasks.", "", *rows, "",
+             f"Lowest test loss: **{best}**. Loss > 2 counts as a failed adaptation (the study's line)."]
+    h = results.get("headline")
+    if h:
+        lines.append(f"EMG + IMU + encoders against encoders only (same network, training and adaptation): "
+                     f"**{h['better']}** is better; {h['a']} beats {h['b']} on {h['tasks_a_better']} of "
+                     f"{h['n_tasks']} test tasks, median difference {h['median_difference']:+.4f}, Wilcoxon "
+                     f"signed-rank p = {h['p_value']:.3g}.")
+    lines.append(f"Adaptation ({results['config']['maml']['inner_steps']} inner steps on {t['support_windows']} "
+                 f"windows of one shot): {t['adaptation_ms']:.1f} ms; single-window inference: "
+                 f"{t['inference_ms']:.2f} ms ({t['device']}).")
+    return "\n".join(lines)

@@ -25,13 +25,21 @@ def run_dir(tmp_path_factory):
 
 def test_writes_results_plots_checkpoints_and_export(run_dir):
     r = json.loads((run_dir / "results.json").read_text())
-    assert set(r["final"]) == {"maml", "pooled (standalone)", "pooled+fine-tune", "scratch"}
+    assert set(r["final"]) == {"maml", "pooled (standalone)", "pooled+fine-tune", "scratch", "maml, kinematics only",
+                               "hold last encoder reading", "constant velocity", "constant acceleration"}
     for v in r["final"].values():
         assert len(v["mse"]) == 2 and np.all(np.isfinite(v["mse"])) and np.all(np.asarray(v["rmse_deg"]) > 0)
+        assert np.shape(v["per_task"]) == (2, 14)
+    # the extrapolations see what the decoders see: at 52 ms a tuned line beats holding the last reading
+    assert np.mean(r["final"]["constant velocity"]["rmse_deg"]) < np.mean(r["final"]["hold last encoder reading"][
+        "rmse_deg"])
+    h = r["headline"]
+    assert h["n_tasks"] == 14 and 0 <= h["p_value"] <= 1 and h["better"] in ("maml", "maml, kinematics only")
     assert [h["epoch"] for h in r["histories"]["maml"]] == [2, 4]
     assert r["timing"]["adaptation_ms"] > 0 and r["timing"]["inference_ms"] > 0
     summary = (run_dir / "summary.md").read_text()
-    assert "query MSE (z-scored targets²)" in summary and "RMSE (deg)" in summary
+    assert "query MSE (z-scored targets²)" in summary and "RMSE (deg)" in summary and "Wilcoxon" in summary
+    assert "52 ms ahead" in summary
     for f in ("curves.png", "prediction.png"):
         assert (run_dir / f).stat().st_size > 10_000
     assert sorted(p.name for p in (run_dir / "checkpoints" / "maml").iterdir() if p.name.isdigit()) == ["2", "4"]
