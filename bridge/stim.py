@@ -12,8 +12,10 @@ Message (22 bytes, little-endian; `struct` format "<4sIBBHHd"):
     pulse_us  uint16   pulse width (µs)
     stamp     float64  seconds since the parent started
 The parent sends a message when a node's state changes and a keep-alive (the same state again) at least
-every `keepalive_s`; a child node whose parent falls silent for `timeout_s`, or whose link delivers a corrupt
-message, switches itself off (the safe state).
+every `keepalive_s`; a child node that has received no valid message for `timeout_s` (bytes that do not make
+one do not count), or whose link delivers a corrupt message, switches itself off (the safe state). A command
+whose frequency or pulse width is outside the device's range (`FREQ_RANGE_HZ`, `PULSE_RANGE_US`) is corrupt:
+`Command` refuses to pack it and the child node to act on it.
 
 `ChildNode(port=0)` is a simulated child node (a TCP server thread that logs what it receives and when);
 `Parent(ports)` connects to the nodes and `update(cls)` turns a decision into commands.
@@ -34,6 +36,14 @@ SIZE = struct.calcsize(FORMAT)
 MAGIC = b"TENS"
 FREQ_HZ = 50
 PULSE_US = 200
+FREQ_RANGE_HZ = (1, 150)  # the simulated TENS device's range, as common TENS units
+PULSE_RANGE_US = (20, 400)
+
+
+def _check_range(freq_hz, pulse_us) -> None:
+    if not (FREQ_RANGE_HZ[0] <= freq_hz <= FREQ_RANGE_HZ[1] and PULSE_RANGE_US[0] <= pulse_us <= PULSE_RANGE_US[1]):
+        raise ValueError(f"stimulation at {freq_hz} Hz, {pulse_us} µs is outside the device's range "
+                         f"({FREQ_RANGE_HZ[0]}–{FREQ_RANGE_HZ[1]} Hz, {PULSE_RANGE_US[0]}–{PULSE_RANGE_US[1]} µs)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +56,7 @@ class Command:
     pulse_us: int = PULSE_US
 
     def pack(self) -> bytes:
+        _check_range(self.freq_hz, self.pulse_us)
         return struct.pack(FORMAT, MAGIC, self.seq, self.node, int(self.on), self.freq_hz, self.pulse_us, self.stamp)
 
     @staticmethod
@@ -55,6 +66,7 @@ class Command:
         magic, seq, node, on, freq, pulse, stamp = struct.unpack(FORMAT, data)
         if magic != MAGIC or node not in (1, 2) or on not in (0, 1):
             raise ValueError(f"corrupt TENS command (magic {magic!r}, node {node}, on {on})")
+        _check_range(freq, pulse)
         return Command(node, bool(on), seq, stamp, freq, pulse)
 
 
@@ -82,6 +94,8 @@ class ChildNode:
     (receive time, Command or "timeout"/"corrupt"/"closed"); `on` is the node's current output state."""
 
     def __init__(self, port: int = 0, timeout_s: float = 0.5):
+        if not 0 < timeout_s < float("inf"):
+            raise ValueError(f"timeout_s must be positive and finite, got {timeout_s}")
         self._server = socket.create_server(("127.0.0.1", port))
         self.port = self._server.getsockname()[1]
         self.timeout_s = timeout_s
@@ -101,22 +115,20 @@ class ChildNode:
             conn, _ = self._server.accept()
         except OSError:
             return
-        conn.settimeout(self.timeout_s)
-        buf = b""
+        conn.settimeout(min(0.01, self.timeout_s / 4))  # how often the silence is checked
+        buf, last_valid = b"", time.monotonic()
         while True:
             try:
                 chunk = conn.recv(4096)
             except TimeoutError:
-                if self.on:
-                    self._safe("timeout")
-                continue
+                chunk = None
             except OSError:
                 chunk = b""
-            if not chunk:
+            if chunk == b"":
                 self._safe("closed")
                 conn.close()
                 return
-            buf += chunk
+            buf += chunk or b""
             while len(buf) >= SIZE:
                 try:
                     cmd = Command.unpack(buf[:SIZE])
@@ -127,9 +139,12 @@ class ChildNode:
                     buf = buf[start:] if start >= 0 else b""
                     continue
                 buf = buf[SIZE:]
+                last_valid = time.monotonic()
                 with self._lock:
                     self.on = cmd.on
-                    self.log.append((time.monotonic(), cmd))
+                    self.log.append((last_valid, cmd))
+            if self.on and time.monotonic() - last_valid > self.timeout_s:
+                self._safe("timeout")
 
     def commands(self) -> list[Command]:
         with self._lock:
@@ -143,6 +158,9 @@ class Parent:
     """Connects to the two child nodes and turns decisions into commands."""
 
     def __init__(self, ports: tuple[int, int], keepalive_s: float = 0.1, pulse_us: int = PULSE_US):
+        _check_range(FREQ_HZ, pulse_us)
+        if not keepalive_s > 0:  # inf: no keep-alives (the node then switches off after its timeout)
+            raise ValueError(f"keepalive_s must be > 0, got {keepalive_s}")
         self._socks = [socket.create_connection(("127.0.0.1", p), timeout=2.0) for p in ports]
         for s in self._socks:
             s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

@@ -10,8 +10,12 @@ the fields of ROS's geometry_msgs/Twist in order, so a ROS node can republish it
     seq, stamp, lx, ly, lz, ax, ay, az = struct.unpack("<4sId6d", sock.recv(64))[1:]
 (read exactly 64 bytes per message; see `Subscriber._read`).
 
-`Publisher(port)` listens on 127.0.0.1 and sends every message to every connected subscriber (a subscriber
-that has gone away is dropped); `Subscriber(port)` connects and `receive()` returns the next `Twist`.
+`Publisher(port)` listens on 127.0.0.1 and sends every message to every connected subscriber without ever
+blocking: a subscriber's socket is non-blocking, what it has not taken yet waits in its own backlog, and a
+subscriber that has gone away or left more than `MAX_BACKLOG` messages unread is dropped (counted in
+`.dropped`). `Subscriber(port)` connects and `receive()` returns the next `Twist`; its timeout covers the whole
+message, bytes left by a timeout mid-message are kept for the next call, and bytes that do not start a message
+are skipped (counted in `.skipped_bytes`) until the next magic.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import time
 FORMAT = "<4sId6d"
 SIZE = struct.calcsize(FORMAT)
 MAGIC = b"TWST"
+MAX_BACKLOG = 16  # messages a subscriber may leave unread before the publisher drops it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +58,8 @@ class Publisher:
     def __init__(self, port: int = 0, host: str = "127.0.0.1"):
         self._server = socket.create_server((host, port))
         self.port = self._server.getsockname()[1]
-        self._clients: list[socket.socket] = []
+        self._clients: list[tuple[socket.socket, bytearray]] = []  # (connection, bytes it has not taken yet)
+        self.dropped = 0
         self._lock = threading.Lock()
         self._seq = 0
         self._t0 = time.monotonic()
@@ -66,8 +72,9 @@ class Publisher:
             except OSError:
                 return
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            conn.setblocking(False)
             with self._lock:
-                self._clients.append(conn)
+                self._clients.append((conn, bytearray()))
 
     def wait_for_subscribers(self, n: int = 1, timeout_s: float = 5.0) -> None:
         end = time.monotonic() + timeout_s
@@ -86,12 +93,20 @@ class Publisher:
         data = msg.pack()
         with self._lock:
             alive = []
-            for c in self._clients:
+            for c, backlog in self._clients:
+                backlog += data
+                gone = False
                 try:
-                    c.sendall(data)
-                    alive.append(c)
+                    del backlog[:c.send(backlog)]
+                except BlockingIOError:
+                    pass
                 except OSError:
+                    gone = True
+                if gone or len(backlog) > SIZE * MAX_BACKLOG:
                     c.close()
+                    self.dropped += 1
+                else:
+                    alive.append((c, backlog))
             self._clients = alive
         self._seq += 1
         return msg
@@ -99,23 +114,45 @@ class Publisher:
     def close(self) -> None:
         self._server.close()
         with self._lock:
-            for c in self._clients:
+            for c, _ in self._clients:
                 c.close()
             self._clients = []
 
 
 class Subscriber:
     def __init__(self, port: int, host: str = "127.0.0.1", timeout_s: float = 5.0):
+        if not 0 < timeout_s < float("inf"):
+            raise ValueError(f"timeout_s must be positive and finite, got {timeout_s}")
         self._sock = socket.create_connection((host, port), timeout=timeout_s)
+        self.timeout_s = timeout_s
+        self._buf = bytearray()
+        self.skipped_bytes = 0
 
     def _read(self) -> bytes:
-        buf = b""
-        while len(buf) < SIZE:
-            chunk = self._sock.recv(SIZE - len(buf))
+        """The next SIZE bytes that start with the magic, within `timeout_s` for the whole message."""
+        end = time.monotonic() + self.timeout_s
+        while True:
+            start = self._buf.find(MAGIC)
+            if start < 0:  # keep a tail that may be the start of a magic
+                start = max(0, len(self._buf) - len(MAGIC) + 1)
+            self.skipped_bytes += start
+            del self._buf[:start]
+            if len(self._buf) >= SIZE:
+                out = bytes(self._buf[:SIZE])
+                del self._buf[:SIZE]
+                return out
+            left = end - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"no whole twist message within {self.timeout_s} s "
+                                   f"({len(self._buf)} bytes of one kept)")
+            self._sock.settimeout(left)
+            try:
+                chunk = self._sock.recv(4096)
+            except TimeoutError:
+                continue
             if not chunk:
                 raise ConnectionError("the twist publisher closed the connection")
-            buf += chunk
-        return buf
+            self._buf += chunk
 
     def receive(self) -> Twist:
         """The next message (blocks up to the timeout; raises TimeoutError when the stream stalls)."""
