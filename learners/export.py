@@ -3,16 +3,22 @@
 `save(path, fn, example, manifest)` writes `path` (a directory) holding
 `function.stablehlo` (the serialised, batch-polymorphic export of
 fn(x (B, ...)) -> y) and `manifest.json` (shapes, dtypes, normalisation, rates,
-network description, versions). `load(path)` returns a callable on numpy
-arrays that needs jax but neither flax nor optax. Files are written to a
-temporary name and renamed, so a killed save leaves no half-written artefact.
+network description, versions, and `digest`: the SHA-256 of the serialised
+program — which holds the weights — and of the input and output shapes and
+dtypes). `load(path)` checks the digest and the program's own input shape
+against the manifest, and returns a callable on numpy arrays that needs jax
+but neither flax nor optax. Both files are written into a temporary directory
+that then replaces `path` as a whole, so a killed save leaves the previous
+artefact or none, never a mismatched pair.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import pathlib
+import shutil
 import tempfile
 from collections.abc import Callable
 from typing import Any
@@ -20,7 +26,7 @@ from typing import Any
 import jax
 import numpy as np
 
-MANIFEST_VERSION = 1
+MANIFEST_VERSION = 2  # 2: the manifest carries the digest
 
 
 def atomic_write(path: pathlib.Path, data: bytes) -> None:
@@ -47,7 +53,7 @@ def jsonable(x: Any) -> Any:
 def save(path, fn: Callable, example: np.ndarray, manifest: dict | None = None) -> pathlib.Path:
     """Export fn(x (B, *example.shape)) -> y for any batch size B, with `manifest` merged into the JSON."""
     path = pathlib.Path(path)
-    path.mkdir(parents=True, exist_ok=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
     example = np.asarray(example)
     (b,) = jax.export.symbolic_shape("batch")
     spec = jax.ShapeDtypeStruct((b, *example.shape), example.dtype)
@@ -60,9 +66,25 @@ def save(path, fn: Callable, example: np.ndarray, manifest: dict | None = None) 
         "versions": {"jax": jax.__version__, "exolab": _exolab_version()},
         **jsonable(manifest or {}),
     }
-    atomic_write(path / "function.stablehlo", bytes(exp.serialize()))
-    atomic_write(path / "manifest.json", (json.dumps(meta, indent=2) + "\n").encode())
+    program = bytes(exp.serialize())
+    meta["digest"] = digest(program, meta)
+    tmp = pathlib.Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}."))
+    (tmp / "function.stablehlo").write_bytes(program)
+    (tmp / "manifest.json").write_text(json.dumps(meta, indent=2) + "\n")
+    old = None
+    if path.exists():
+        old = pathlib.Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.old."))
+        path.replace(old / path.name)
+    tmp.replace(path)
+    if old is not None:
+        shutil.rmtree(old)
     return path
+
+
+def digest(program: bytes, manifest: dict) -> str:
+    """SHA-256 of the serialised program (its weights included) and the manifest's input and output specs."""
+    specs = json.dumps([manifest["input"], manifest["output"]], sort_keys=True).encode()
+    return hashlib.sha256(program + specs).hexdigest()
 
 
 def _exolab_version() -> str:
@@ -87,8 +109,15 @@ class Exported:
         if self.manifest.get("manifest_version") != MANIFEST_VERSION:
             raise ValueError(f"{path} has manifest version {self.manifest.get('manifest_version')}; this "
                              f"exolab reads version {MANIFEST_VERSION}: re-export it with this version")
-        self._exp = jax.export.deserialize(bytearray((path / "function.stablehlo").read_bytes()))
+        program = (path / "function.stablehlo").read_bytes()
+        if self.manifest.get("digest") != digest(program, self.manifest):
+            raise ValueError(f"{path}: function.stablehlo does not match the digest in manifest.json (a damaged, "
+                             f"edited or mismatched artefact); re-export it")
+        self._exp = jax.export.deserialize(bytearray(program))
         self.input_shape = tuple(self.manifest["input"]["shape"][1:])
+        if tuple(self._exp.in_avals[0].shape[1:]) != self.input_shape:
+            raise ValueError(f"{path}: the program takes {self._exp.in_avals[0].shape[1:]} but the manifest says "
+                             f"{self.input_shape}; re-export it")
         self.dtype = np.dtype(self.manifest["input"]["dtype"])
 
     def __call__(self, x) -> np.ndarray:
