@@ -187,7 +187,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     mc = MAMLConfig(epochs=args.epochs, eval_every=args.eval_every or max(1, args.epochs // 10),
                     windows_per_shot=args.windows)
     scenarios.run(pathlib.Path(args.out), decoder, mc, args.seeds, args.small, chosen, bar_factory=_Bar,
-                  outer_decay=args.outer_decay)
+                  outer_decay=args.outer_decay, movement_split=args.movement_split)
     return 0
 
 
@@ -425,6 +425,9 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--outer-decay", choices=("constant", "cosine"), default="constant",
                     help="MAML's outer learning rate over the epochs: constant (the study's; default) or cosine "
                     "decay to a tenth")
+    sc.add_argument("--movement-split", choices=("load", "random"), default="load",
+                    help="new_movements: train on the unloaded and test on the loaded movements (load; default) "
+                    "or a random 11:3 split of the 14 movements per seed (random)")
     sc.add_argument("--small", action="store_true", help="the quick simulated dataset")
     sc.add_argument("--out", default="runs/scenarios", help="output folder (default: %(default)s)")
     sc.set_defaults(fn=cmd_scenarios)

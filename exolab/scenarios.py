@@ -42,17 +42,18 @@ def _stack(trees):
 
 
 def scenario_setup(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key,
-                   standalone_conv: str | None = None, outer_decay: str = "constant"):
+                   standalone_conv: str | None = None, outer_decay: str = "constant", movement_split: str = "load"):
     """What both learners of a scenario train on: (ts, pools, norm, keys, params0, {"maml": .., "standalone": ..}).
 
     Every array but ts has a leading seed axis S; seed s gets `scenario_split(..., seed=s)`, that split's
     normalisation statistics, and its own initialisation. The standalone model's CNN uses `standalone_conv`
-    (default: `pooled_conv(seeds)`); MAML's outer learning rate follows `outer_decay` (`outer_adam`).
+    (default: `pooled_conv(seeds)`); MAML's outer learning rate follows `outer_decay` (`outer_adam`);
+    `movement_split` is new_movements' split ("load": unloaded → loaded, "random": a random 11:3 per seed).
     """
-    splits = [myo.scenario_split(ds, scenario, seed=s) for s in range(seeds)]
+    splits = [myo.scenario_split(ds, scenario, seed=s, movement_split=movement_split) for s in range(seeds)]
     pools = _stack(splits)
     norm = _stack([stats(ds.tasks, sp["train_tasks"], sp["train_shots"]) for sp in splits])
-    ts = ds.tasks
+    ts = myo.scenario_tasks(ds, scenario)
     dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
     keys = jax.random.split(jax.random.fold_in(key, 1), seeds)
     example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
@@ -65,12 +66,12 @@ def scenario_setup(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, 
 
 def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key, progress=None,
                  checkpoints: pathlib.Path | None = None, description: dict | None = None,
-                 outer_decay: str = "constant") -> dict:
+                 outer_decay: str = "constant", movement_split: str = "load") -> dict:
     """MAML and the standalone model on `scenario` with `seeds` seeds; with `checkpoints` (a folder) each learner
     checkpoints every evaluation and resumes from there (`description` identifies the run).
     progress(epoch, total, record_or_None) counts both learners' epochs: total = 2 × mc.epochs."""
     ts, pools, norm, keys, params0, learners = scenario_setup(ds, scenario, decoder, mc, seeds, key,
-                                                              outer_decay=outer_decay)
+                                                              outer_decay=outer_decay, movement_split=movement_split)
     ev = make_evaluator(learners["maml"], ts, pools, norm, jax.random.fold_in(key, 2))
     out = {}
     for i, (name, learner) in enumerate(learners.items()):
@@ -154,7 +155,8 @@ def write_outputs(out: pathlib.Path, results: dict, seeds: int) -> None:
 
 
 def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool, scenarios=myo.SCENARIOS,
-        key=None, log=print, bar_factory=None, dataset=None, outer_decay: str = "constant") -> dict:
+        key=None, log=print, bar_factory=None, dataset=None, outer_decay: str = "constant",
+        movement_split: str = "load") -> dict:
     """All `scenarios` into `out`, resuming a stopped run of the same settings (see the module docstring).
     `dataset` replaces the simulated one (then `small` only names it in the run's description); `outer_decay`
     is MAML's outer learning-rate schedule (`learners.maml.outer_adam`)."""
@@ -165,6 +167,8 @@ def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool
                    "data": "small" if small else "full", "key": np.asarray(jax.random.key_data(key)).tolist()}
     if outer_decay != "constant":  # named only when set, so runs saved before the option still resume
         description["outer_decay"] = outer_decay
+    if movement_split != "load":
+        description["movement_split"] = movement_split
     done_dir = out / "scenarios"
     results, todo = {}, []
     for sc in scenarios:
@@ -187,7 +191,7 @@ def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool
         progress = (lambda e, n, r, bar=bar: bar.update(e, r)) if bar else None
         try:
             results[sc] = run_scenario(ds, sc, decoder, mc, seeds, key, progress, out / "checkpoints", description,
-                                       outer_decay)
+                                       outer_decay, movement_split)
         finally:
             if bar:
                 bar.close()

@@ -340,7 +340,8 @@ SCENARIOS = ("new_repetitions", "new_movements", "new_users", "new_users_new_mov
 def scenario_split(ds: MyoDataset, scenario: str, seed: int = 0, movement_split: str = "load") -> dict:
     """Train/test pools of one adaptation scenario: dict of train_tasks, test_tasks, train_shots, test_shots.
 
-    new_repetitions: every task, 4 shots to train and 1 to test (by repetition);
+    new_repetitions: every task, 4 shots to train and 1 to test (by repetition): the test repetition's first
+    and second halves in time are its support and query segments, shots of `scenario_tasks(ds, scenario)`;
     new_movements: unloaded → loaded movements (movement_split="load"), or a random 11:3 split ("random");
     new_users: 6 users train, 2 test; new_users_new_movements: six users unloaded → two users loaded.
     """
@@ -352,7 +353,8 @@ def scenario_split(ds: MyoDataset, scenario: str, seed: int = 0, movement_split:
     shots = rng.permutation(n_shots)
     every = np.arange(n_shots)
     if scenario == "new_repetitions":
-        return {"train_tasks": all_tasks, "test_tasks": all_tasks, "train_shots": shots[1:], "test_shots": shots[:1]}
+        halves = n_shots + 2 * shots[0] + np.arange(2)
+        return {"train_tasks": all_tasks, "test_tasks": all_tasks, "train_shots": shots[1:], "test_shots": halves}
     if scenario == "new_movements":
         if movement_split == "load":
             train = ~ds.loaded
@@ -370,3 +372,30 @@ def scenario_split(ds: MyoDataset, scenario: str, seed: int = 0, movement_split:
         te = np.isin(ds.user, test_users) & ds.loaded
         return {"train_tasks": all_tasks[tr], "test_tasks": all_tasks[te], "train_shots": every, "test_shots": every}
     raise ValueError(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
+
+
+def scenario_tasks(ds: MyoDataset, scenario: str) -> TaskSet:
+    """The task set a scenario's split indexes: the dataset's, and for new_repetitions with every shot's two
+    halves in time appended (shot s of n: shots n + 2s and n + 2s + 1), so that a held-out repetition gives
+    disjoint support and query segments. Windows never straddle the halves."""
+    ts = ds.tasks
+    if scenario != "new_repetitions":
+        return ts
+    sig, tgt, lengths = (np.asarray(a) for a in (ts.signals, ts.targets, ts.lengths))
+    n_tasks, n, L = sig.shape[:3]
+    sig2 = np.empty((n_tasks, 2 * n) + sig.shape[2:], sig.dtype)
+    tgt2 = np.empty((n_tasks, 2 * n) + tgt.shape[2:], tgt.dtype)
+    len2 = np.empty((n_tasks, 2 * n), lengths.dtype)
+    for t in range(n_tasks):
+        for s in range(n):
+            half = int(lengths[t, s]) // 2
+            for j, (a, b) in enumerate(((0, half), (half, int(lengths[t, s])))):
+                if b - a < ts.window + ts.horizon:
+                    raise ValueError(f"half of shot {s} of task {t} has {b - a} samples, fewer than window "
+                                     f"{ts.window} + horizon {ts.horizon}")
+                for src, dst in ((sig, sig2), (tgt, tgt2)):
+                    dst[t, 2 * s + j, : b - a] = src[t, s, a:b]
+                    dst[t, 2 * s + j, b - a :] = src[t, s, b - 1]  # edge padding, never sampled
+                len2[t, 2 * s + j] = b - a
+    cat = lambda a, b: jnp.asarray(np.concatenate([a, b], 1))  # noqa: E731
+    return ts.replace(signals=cat(sig, sig2), targets=cat(tgt, tgt2), lengths=cat(lengths, len2))

@@ -72,3 +72,27 @@ def test_killed_run_resumes_to_the_uninterrupted_result_and_finished_scenarios_a
         scenarios.run(tmp_path / "killed", **kw, outer_decay="cosine")
     with pytest.raises(ValueError, match="outer learning-rate decay must be one of constant, cosine"):
         scenarios.run(tmp_path / "killed", **kw, outer_decay="step")
+
+
+@pytest.mark.parametrize("movement_split", ["load", "random"])
+def test_all_four_scenarios_run_end_to_end(tmp_path, movement_split):
+    mc = MAMLConfig(epochs=2, eval_every=1, n_way=4, k_shot=1, windows_per_shot=2, eval_windows_per_shot=2)
+    r = scenarios.run(tmp_path, "attention_cnn_lstm", mc, 2, True, dataset=tiny_dataset(), log=lambda *a: None,
+                      movement_split=movement_split)
+    assert list(r) == list(myo.SCENARIOS)
+    for res in r.values():
+        assert len(res["maml"]) == 2 and np.all(np.isfinite(res["maml"] + res["standalone"]))
+    assert (tmp_path / "fig5.png").exists() and "new_repetitions" in (tmp_path / "table.md").read_text()
+
+
+def test_new_repetitions_tests_on_time_halves_of_the_held_out_repetition():
+    ds = tiny_dataset()
+    split = myo.scenario_split(ds, "new_repetitions", seed=3)
+    ts = myo.scenario_tasks(ds, "new_repetitions")
+    held = sorted(set(range(5)) - set(split["train_shots"].tolist()))
+    assert len(held) == 1 and list(split["test_shots"]) == [5 + 2 * held[0], 6 + 2 * held[0]]
+    sig, L = np.asarray(ds.tasks.signals), int(ds.tasks.lengths[7, held[0]])
+    first, second = (np.asarray(ts.signals)[7, s] for s in split["test_shots"])
+    np.testing.assert_array_equal(first[: L // 2], sig[7, held[0], : L // 2])
+    np.testing.assert_array_equal(second[: L - L // 2], sig[7, held[0], L // 2 : L])
+    np.testing.assert_array_equal(np.asarray(ts.lengths)[7, split["test_shots"]], [L // 2, L - L // 2])
