@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-FLUSH_INTERVAL_S = 0.05
+FLUSH_INTERVAL_S = 0.02
 CLOSED = {"event": "closed"}
 
 

@@ -58,7 +58,7 @@ class LoopConfig:
     decoder_deadline_s: float = 0.010
     velocity_window_s: float = 0.010  # joint velocity = slope over the encoder samples of this window
     timeouts: tuple = ()  # (("encoders", s), ("emg", s), ("aux", s)) overrides; default in control periods above
-    max_unacked: int = 3  # commands the actuator may leave unacknowledged before the loop stops
+    max_unacked: int = 10  # commands the actuator may leave unacknowledged before the loop stops (0.1 s at 100 Hz)
     limits: safety.Limits = safety.Limits()
 
     def __post_init__(self):
