@@ -1,8 +1,9 @@
 """How often a jitted, vmapped QR (flax's orthogonal init) deadlocks XLA:CPU, with and without a scheduler flag.
 
 Each run is a fresh Python process (XLA reads XLA_FLAGS at start-up) that either finishes or is counted as hung
-after --timeout seconds. Programs: "qr" is the README's three-line reproducer, "bilstm" the Bi-LSTM decoder's
-init jitted over vmapped keys; "... lax.map" the same over keys mapped one at a time inside the program.
+after --timeout seconds. Programs: "qr" is the three-line reproducer of docs/development.md (XLA notes), "bilstm"
+the Bi-LSTM decoder's init jitted over vmapped keys; "... lax.map" the same over keys mapped one at a time inside the
+program.
 
     python benchmarks/xla_cpu_hang.py --runs 6 [--programs "qr,bilstm lax.map"]
 """

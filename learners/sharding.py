@@ -5,7 +5,7 @@ environments) are placed with `PartitionSpec("batch")`, everything else is repli
 the program; the outer gradient's mean over tasks, or PPO's over environments, becomes a cross-device
 reduction. On one device every sharding is trivial, so the same calls run unchanged.
 
-Several hosts: call `jax.distributed.initialize()` in every process first (see the README); `jax.devices()`
+Several hosts: call `jax.distributed.initialize()` in every process first (see docs/scale_out.md); `jax.devices()`
 then lists all hosts' devices and `device_mesh()` spans them.
 """
 

@@ -8,7 +8,7 @@ import pytest
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 # the suite is compile-bound on a CPU (most programs run for milliseconds after seconds of compiling): XLA's
 # older fusion code generator and no LLVM optimisation compile faster and run slower: the cold suite took 0.70x
-# the time (benchmarks/suite_flags.py, README). EXOLAB_TEST_XLA_FLAGS replaces them ("" = none);
+# the time (benchmarks/suite_flags.py, docs/development.md). EXOLAB_TEST_XLA_FLAGS replaces them ("" = none);
 # a user's own XLA_FLAGS come after, so theirs win. Set before jax starts a backend; notebook kernels and the
 # sharding subprocess inherit the environment.
 FAST_COMPILE_FLAGS = os.environ.get(

@@ -75,7 +75,8 @@ def test_unknown_lstm_implementation_is_rejected():
 
 
 def test_init_seeds_gives_each_keys_own_init():
-    """The Bi-LSTM: its orthogonal recurrent init is the QR that `jit(vmap(init))` deadlocks on (README)."""
+    """The Bi-LSTM: its orthogonal recurrent init is the QR that `jit(vmap(init))` deadlocks on (docs/development.md,
+    XLA notes)."""
     dec = make_decoder("bilstm", horizon=5, out_dim=3)
     x = np.zeros((40, 6), np.float32)
     keys = jax.random.split(jax.random.PRNGKey(0), 3)

@@ -43,7 +43,7 @@ class PatchConv(nn.Module):
     """`nn.Conv(features, (k,), strides, padding="SAME")` on one sequence (W, C), as k shifted slices and one
     matrix product. Same parameters (names, shapes, init) and outputs; under `vmap` with per-task weights (MAML's
     inner loop) it is a batched matrix product where `nn.Conv` becomes a grouped convolution, which XLA's CPU
-    backend runs several times slower (README, decoders)."""
+    backend runs several times slower (docs/benchmarks.md, S1 decoder latency)."""
 
     features: int
     kernel_size: tuple[int]
@@ -235,8 +235,8 @@ class Decoder:
 
         One compiled program that maps `init` over the keys one at a time (`lax.map`), the same parameters as
         `jax.vmap(init)`. Not `jit(vmap(init))`: XLA:CPU's concurrency-optimised scheduler deadlocks on batched
-        QRs (flax's orthogonal LSTM init; README, known issue; `benchmarks/xla_cpu_hang.py`). Not an un-jitted
-        `vmap` either: that dispatches every op on its own (seconds for the attention CNN-LSTM)."""
+        QRs (flax's orthogonal LSTM init; docs/development.md, XLA notes; `benchmarks/xla_cpu_hang.py`). Not an
+        un-jitted `vmap` either: that dispatches every op on its own (seconds for the attention CNN-LSTM)."""
         return _init_mapped(self.module, jnp.asarray(keys), jnp.asarray(window))
 
     def apply(self, params, window, targets=None, teacher_forcing: float = 0.0, key=None):
@@ -272,8 +272,8 @@ CONV_IMPLS = ("xla", "patches")
 def default_conv() -> str:
     """The CNN encoder's `conv` when none is given: "patches" on a CPU, "xla" (flax's nn.Conv) elsewhere.
 
-    Measured with `benchmarks/maml_speed.py --conv xla,patches` (README, MAML speed): on the 2-core CPU the
-    patch product made the attention CNN-LSTM's vmapped MAML epoch several times faster; untimed on a GPU.
+    Measured with `benchmarks/maml_speed.py --conv xla,patches` (docs/benchmarks.md, MAML outer epoch): on the 2-core
+    CPU the patch product made the attention CNN-LSTM's vmapped MAML epoch several times faster; untimed on a GPU.
     """
     return "patches" if jax.default_backend() == "cpu" else "xla"
 
@@ -283,7 +283,7 @@ def pooled_conv(weight_sets: int) -> str:
 
     One set: nn.Conv ("xla"), one set of weights over the whole batch. Several: each has its own weights, which
     makes XLA's convolutions grouped ones, and the backend's `default_conv()` applies. On the 2-core CPU
-    (`benchmarks/scenario_memory.py --seeds 1|2|5`, README) nn.Conv was faster for 1 seed, the patch product
+    (`benchmarks/scenario_memory.py --seeds 1|2|5`, docs/benchmarks.md) nn.Conv was faster for 1 seed, the patch product
     for 2 and 5.
     """
     return "xla" if weight_sets == 1 else default_conv()
@@ -292,8 +292,8 @@ def pooled_conv(weight_sets: int) -> str:
 def default_unroll() -> int:
     """The recurrent decoders' `unroll` when none is given: 8 on a GPU, 1 elsewhere.
 
-    Measured with `benchmarks/maml_speed.py --full --table1 --decoders bilstm --unroll 1,8` (README, MAML
-    speed): on one H200 unroll 8 made a BiLSTM MAML epoch 1.4–1.8× faster (~1.7× longer compile); on the
+    Measured with `benchmarks/maml_speed.py --full --table1 --decoders bilstm --unroll 1,8` (docs/benchmarks.md, Table I
+    configurations): on one H200 unroll 8 made a BiLSTM MAML epoch 1.4–1.8× faster (~1.7× longer compile); on the
     2-core CPU it was slower.
     """
     return 8 if jax.default_backend() == "gpu" else 1  # "gpu" for CUDA and ROCm alike
