@@ -67,9 +67,6 @@ class LoopConfig:
                 raise ValueError(f"LoopConfig.{f} must be positive and finite, got {getattr(self, f)}")
         if not (0 <= self.kp < math.inf and 0 <= self.kd < math.inf):
             raise ValueError(f"LoopConfig.kp and kd must be finite and ≥ 0, got {self.kp}, {self.kd}")
-        if self.decoder_deadline_s > 1.0 / self.rate_hz:
-            raise ValueError(f"decoder_deadline_s {self.decoder_deadline_s} s exceeds the control period "
-                             f"{1.0 / self.rate_hz:g} s: the tick would wait longer than it lasts")
         for f in ("hop", "window", "max_unacked"):
             if getattr(self, f) < 1:
                 raise ValueError(f"LoopConfig.{f} must be ≥ 1, got {getattr(self, f)}")
@@ -132,6 +129,9 @@ class ControlLoop:
         want = getattr(decoder, "input_shape", None)
         if decoder is not None and emg is None:
             raise ValueError("a decoder needs an EMG stream (emg=StreamClient(...))")
+        if decoder is not None and config.decoder_deadline_s > 1.0 / config.rate_hz:
+            raise ValueError(f"decoder_deadline_s {config.decoder_deadline_s} s exceeds the control period "
+                             f"{1.0 / config.rate_hz:g} s: the tick would wait longer than it lasts")
         if emg is not None and config.emg_channels and not all(0 <= c < emg.channels for c in config.emg_channels):
             raise ValueError(f"emg_channels {config.emg_channels} name channels the EMG stream does not have (it "
                              f"sends {emg.channels} per frame): use indices 0..{emg.channels - 1}")

@@ -7,6 +7,7 @@ import errno
 import math
 import threading
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -278,7 +279,8 @@ def test_loop_settings_refuse_nan_inf_and_negative_values(field, value):
 
 def test_settings_refused_with_what_is_wrong():
     with pytest.raises(ValueError, match="exceeds the control period"):
-        LoopConfig(rate_hz=500.0, decoder_deadline_s=0.01)
+        ControlLoop(None, None, None, LoopConfig(rate_hz=500.0), emg=SimpleNamespace(channels=16),
+                    decoder=lambda w: w)
     with pytest.raises(ValueError, match="unknown links"):
         LoopConfig(timeouts=(("imu", 0.1),))
     with pytest.raises(ValueError, match=r"max_pressure_psi must be in \(0, 100\]"):
