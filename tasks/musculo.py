@@ -1,0 +1,327 @@
+"""Muscle excitations and EMG for a movement, from the reduced MyoSuite/MoBL arm (`mjx_models.myoarm`).
+
+Pipeline for one repetition (native MuJoCo, one CPU thread):
+
+1. Kinematics: a joint-angle trajectory in exo3's coordinates (T, 3) at the model's 500 Hz, mapped to
+   the model's shoulder coordinates (`myoarm.exo3_to_model`); velocities and accelerations by finite
+   differences.
+2. Inverse dynamics: `mujoco.mj_inverse` on all 14 joints with constraints disabled, projected onto the 3
+   independent coordinates, τ = Gᵀ·qfrc_inverse (the girdle joints follow the elevation linearly).
+3. Static optimisation (Crowninshield & Brand 1981): per step, minimise Σ aᵢ² subject to
+   Gᵀ·Rᵀ·(gain(l, v)·a + bias(l, v)) = τ and 0 ≤ a ≤ 1, with R the muscles' moment arms and gain/bias
+   MuJoCo's muscle force-length-velocity curves at the step's muscle lengths and velocities (muscle force is
+   linear in activation, so this is a bounded least-squares problem). The equality is enforced by a
+   penalty (weight `penalty`), solved by `scipy.optimize.lsq_linear` (BVLS); what the muscles cannot
+   supply is returned as the residual torque.
+4. Activation dynamics: MuJoCo's muscle model, da/dt = (u − a)/τ(u, a), τ = τ_act·(0.5 + 1.5a) when
+   u > a, τ_deact/(0.5 + 1.5a) otherwise (Millard et al. 2013, J Biomech Eng 135:021005; τ_act = 10 ms,
+   τ_deact = 40 ms are MuJoCo's defaults and myo-sim's values for every kept muscle). It is inverted
+   exactly for the discrete Euler update, so the excitation u that yields the optimised activation is
+   known in closed form (clipped to [0, 1]).
+5. Forward check: the model is driven with those excitations in `mujoco.mj_step`. Open loop
+   (`mode="open_loop"`) the excitations come from the reference trajectory alone and the simulated arm
+   drifts (measured, reported). With `mode="feedback"` (computed muscle control in the sense of Thelen,
+   Anderson & Delp 2003, J Biomech 36:321, with a one-step look-ahead) steps 2–4 run on the simulated
+   state with a PD-corrected desired acceleration, and the excitations are those that actually produce
+   the simulated movement (replaying them open loop reproduces it to 1e-9 rad).
+6. Electromechanical delay: the electrodes see the neural excitation `emd_s` before the muscle model
+   receives it (a pure delay, as in EMG-driven models, Lloyd & Besier 2003, J Biomech 36:765, fitted
+   10–100 ms; EMG-to-force delays of ≈40–55 ms for the elbow flexors, Cavanagh & Komi 1979, Eur J Appl
+   Physiol 42:159). The activation dynamics add their own lag on top.
+7. EMG: the 9 electrode channels pool model muscles (`myoarm.ELECTRODES`) and go through the existing
+   generator's electrode placement, crosstalk and session shift (`tasks.myo.electrodes`) and its
+   band-limited carrier (`tasks.myo.carrier_bands`), with fatigue, mains and sensor noise as there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import scipy.optimize
+import scipy.signal
+
+from mjx_models import myoarm
+from tasks import myo
+from tasks import signals as S
+
+
+@dataclasses.dataclass(frozen=True)
+class MusculoParams:
+    emd_s: float = 0.03  # excitation (EMG) → muscle-model input pure delay (Lloyd & Besier 2003: 10–100 ms)
+    tau_act_s: float = 0.01  # activation time constant (MuJoCo default, Millard et al. 2013)
+    tau_deact_s: float = 0.04  # deactivation time constant (same source)
+    kp: float = 400.0  # feedback mode: desired-acceleration gains, 1/s² and 1/s (20 rad/s, critically damped)
+    kd: float = 40.0
+    penalty: float = 100.0  # weight on the torque equality, per N·m
+    min_excitation: float = 0.0
+    settle_s: float = 0.1  # held at the first pose before the movement and dropped (the soft girdle
+    # equality constraints settle in the first ~20 ms), so outputs start from a steady posture
+
+
+def default_params() -> MusculoParams:
+    return MusculoParams()
+
+
+@dataclasses.dataclass
+class Result:
+    """One movement. Arrays at the model rate (T = number of steps).
+
+    q_ref, q_sim: (T, 3) exo3 coordinates (rad); excitation: (T, n_muscles) what the electrodes see
+    (leads the muscle input by emd_s); u: (T, n_muscles) muscle-model input; activation: (T, n_muscles);
+    tau_required: (T, 3) inverse-dynamics torque on the model's coordinates; residual: (T, 3) what the
+    muscles could not supply; muscle_torque: (T, 3) Gᵀ·Rᵀ·F of the simulated muscles.
+    """
+
+    q_ref: np.ndarray
+    q_sim: np.ndarray
+    excitation: np.ndarray
+    u: np.ndarray
+    activation: np.ndarray
+    tau_required: np.ndarray
+    residual: np.ndarray
+    muscle_torque: np.ndarray
+    dt: float
+    state0: tuple[np.ndarray, np.ndarray, np.ndarray]  # full qpos, qvel, act at the first output sample
+
+    @property
+    def tracking_rmse_deg(self) -> np.ndarray:
+        """(3,) RMS error per exo3 joint, degrees."""
+        return np.rad2deg(np.sqrt(np.mean((self.q_sim - self.q_ref) ** 2, axis=0)))
+
+    @property
+    def tracking_max_deg(self) -> np.ndarray:
+        return np.rad2deg(np.max(np.abs(self.q_sim - self.q_ref), axis=0))
+
+
+def derivatives(q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity and acceleration (T, n) by central differences (one-sided at the ends)."""
+    qd = np.gradient(q, dt, axis=0)
+    return qd, np.gradient(qd, dt, axis=0)
+
+
+def _dense_moment(m, d) -> np.ndarray:
+    R = np.zeros((m.nu, m.nv))
+    mujoco.mju_sparse2dense(R, d.actuator_moment, d.moment_rownnz, d.moment_rowadr, d.moment_colind)
+    return R
+
+
+def _muscle_terms(arm: myoarm.MyoArm, d) -> tuple[np.ndarray, np.ndarray]:
+    """(A, c) with reduced muscle torque = A @ a + c at d's positions and velocities: A (3, nu), c (3,)."""
+    m = arm.mj_model
+    mujoco.mj_fwdPosition(m, d)
+    mujoco.mj_fwdVelocity(m, d)
+    act = d.act.copy()
+    d.act[:] = 0.0
+    mujoco.mj_fwdActuation(m, d)
+    bias = d.actuator_force.copy()
+    d.act[:] = 1.0
+    mujoco.mj_fwdActuation(m, d)
+    gain = d.actuator_force - bias
+    d.act[:] = act
+    RG = _dense_moment(m, d) @ arm.G  # (nu, 3)
+    return (RG * gain[:, None]).T, RG.T @ bias
+
+
+def inverse_dynamics(arm: myoarm.MyoArm, d, q, qd, qdd) -> np.ndarray:
+    """Torque (3,) on the independent coordinates that realises (q, qd, qdd) of the model coordinates."""
+    m = arm.mj_model
+    d.qpos[:] = arm.G @ q
+    d.qvel[:] = arm.G @ qd
+    d.qacc[:] = arm.G @ qdd
+    flags = m.opt.disableflags
+    m.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    try:
+        mujoco.mj_inverse(m, d)
+    finally:
+        m.opt.disableflags = flags
+    return arm.G.T @ d.qfrc_inverse
+
+
+def static_optimisation(A: np.ndarray, b: np.ndarray, penalty: float = 100.0) -> tuple[np.ndarray, np.ndarray]:
+    """min Σ a² + penalty²·|A a − b|² over 0 ≤ a ≤ 1. Returns (a (nu,), residual b − A a (3,))."""
+    nu = A.shape[1]
+    M = np.vstack([penalty * A, np.eye(nu)])
+    y = np.concatenate([penalty * b, np.zeros(nu)])
+    a = scipy.optimize.lsq_linear(M, y, bounds=(0.0, 1.0), method="bvls").x
+    return a, b - A @ a
+
+
+def invert_activation(a_now: np.ndarray, a_next: np.ndarray, dt: float, p: MusculoParams) -> np.ndarray:
+    """Muscle input u that takes activation a_now to a_next in one Euler step of MuJoCo's muscle dynamics."""
+    a_now = np.clip(a_now, 0.0, 1.0)
+    rising = a_next > a_now
+    tau = np.where(rising, p.tau_act_s * (0.5 + 1.5 * a_now), p.tau_deact_s / (0.5 + 1.5 * a_now))
+    return np.clip(a_now + tau * (a_next - a_now) / dt, p.min_excitation, 1.0)
+
+
+def _set_dynamics(arm: myoarm.MyoArm, p: MusculoParams) -> None:
+    arm.mj_model.actuator_dynprm[:, 0] = p.tau_act_s
+    arm.mj_model.actuator_dynprm[:, 1] = p.tau_deact_s
+
+
+def simulate(arm: myoarm.MyoArm, q_exo: np.ndarray, params: MusculoParams | None = None,
+             mode: str = "feedback") -> Result:
+    """Excitations that make the arm perform q_exo (T, 3) (exo3 coordinates, rad, at the model's timestep),
+    and the forward simulation driven by them. See the module docstring for the two modes."""
+    if mode not in ("feedback", "open_loop"):
+        raise ValueError(f"mode must be 'feedback' or 'open_loop', got {mode!r}")
+    p = params or default_params()
+    _set_dynamics(arm, p)
+    m = arm.mj_model
+    dt = m.opt.timestep
+    q_exo = np.asarray(q_exo, np.float64)
+    n0 = int(round(p.settle_s / dt))
+    qr = myoarm.exo3_to_model(np.concatenate([np.repeat(q_exo[:1], n0, axis=0), q_exo]))
+    qrd, qrdd = derivatives(qr, dt)
+    T, nu = len(qr), m.nu
+    work = mujoco.MjData(m)
+    d = mujoco.MjData(m)
+    u = np.zeros((T, nu))
+    act = np.zeros((T, nu))
+    tau = np.zeros((T, 3))
+    res = np.zeros((T, 3))
+    mus = np.zeros((T, 3))
+    q_sim = np.zeros((T, 3))
+
+    def solve(q, qd, qdd, a_state):
+        t_req = inverse_dynamics(arm, work, q, qd, qdd)
+        work.act[:] = a_state
+        A, c = _muscle_terms(arm, work)
+        a, r = static_optimisation(A, t_req - c, p.penalty)
+        return a, r, t_req
+
+    d.qpos[:] = arm.G @ qr[0]
+    d.qvel[:] = arm.G @ qrd[0]
+    a0, _, _ = solve(qr[0], qrd[0], qrdd[0], np.zeros(nu))
+    if mode == "open_loop":
+        a_star = np.zeros((T, nu))
+        for t in range(T):
+            a_star[t], res[t], tau[t] = solve(qr[t], qrd[t], qrdd[t], a_star[t - 1] if t else a0)
+        a0 = a_star[0]
+    d.act[:] = a0
+    ind = arm.independent_dofs
+    state0 = None
+    for t in range(T):
+        if t == n0:
+            state0 = (d.qpos.copy(), d.qvel.copy(), d.act.copy())
+        q_now, qd_now = d.qpos[ind].copy(), d.qvel[ind].copy()
+        q_sim[t] = q_now
+        act[t] = d.act
+        nxt = min(t + 1, T - 1)
+        if mode == "feedback":
+            qdd_des = qrdd[nxt] + p.kp * (qr[nxt] - q_now) + p.kd * (qrd[nxt] - qd_now)
+            a_next, res[t], tau[t] = solve(q_now, qd_now, qdd_des, d.act)
+        else:
+            a_next = a_star[nxt]
+        u[t] = invert_activation(d.act, a_next, dt, p)
+        d.ctrl[:] = u[t]
+        mujoco.mj_forward(m, d)
+        mus[t] = arm.G.T @ (_dense_moment(m, d).T @ d.actuator_force)
+        mujoco.mj_step(m, d)
+    k = int(round(p.emd_s / dt))
+    u, act, tau, res, mus, q_sim = (x[n0:] for x in (u, act, tau, res, mus, q_sim))
+    excitation = np.concatenate([u[k:], np.repeat(u[-1:], k, axis=0)]) if k else u.copy()
+    return Result(q_ref=q_exo, q_sim=myoarm.model_to_exo3(q_sim), excitation=excitation, u=u, activation=act,
+                  tau_required=tau, residual=res, muscle_torque=mus, dt=dt, state0=state0)
+
+
+def replay(arm: myoarm.MyoArm, result: Result, params: MusculoParams | None = None) -> np.ndarray:
+    """Drive the arm open loop with result.u from result's initial state; returns q (T, 3) exo3 coordinates."""
+    p = params or default_params()
+    _set_dynamics(arm, p)
+    m = arm.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:], d.act[:] = result.state0
+    out = np.zeros((len(result.u), 3))
+    for t in range(len(result.u)):
+        out[t] = d.qpos[arm.independent_dofs]
+        d.ctrl[:] = result.u[t]
+        mujoco.mj_step(m, d)
+    return myoarm.model_to_exo3(out)
+
+
+# -- movements -------------------------------------------------------------------------------------------
+
+def min_jerk(s: np.ndarray) -> np.ndarray:
+    s = np.clip(s, 0.0, 1.0)
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def reach(dt: float, q0_deg, goal_deg, rest_s: float = 0.3, move_s: float = 0.8, hold_s: float = 0.3,
+          back: bool = True) -> np.ndarray:
+    """One minimum-jerk reach from q0 to q0 + goal (exo3 coordinates, degrees) and back: (T, 3) rad."""
+    total = rest_s + move_s + hold_s + (move_s + rest_s if back else 0.0)
+    t = np.arange(int(round(total / dt))) * dt
+    s = min_jerk((t - rest_s) / move_s)
+    if back:
+        s = s - min_jerk((t - rest_s - move_s - hold_s) / move_s)
+    return np.deg2rad(np.asarray(q0_deg, float) + s[:, None] * np.asarray(goal_deg, float))
+
+
+def repetition(rng: np.random.Generator, dt: float, duration_s: float = 20.0, joints=(0, 1, 2),
+               q0_deg=(10.0, 10.0, 15.0), amplitude_deg=(60.0, 50.0, 80.0), move_s=(0.9, 1.6),
+               pause_s=(0.5, 2.0), hold_s: float = 0.4) -> np.ndarray:
+    """About `duration_s` of reach-hold-return cycles at a drawn pace (exo3 coordinates, (T, 3) rad)."""
+    n = int(round(duration_s / dt))
+    t = np.arange(n) * dt
+    pace = rng.uniform(*move_s)
+    mask = np.zeros(3)
+    mask[list(joints)] = 1.0
+    q = np.zeros((n, 3))
+    start = rng.uniform(*pause_s) / 2
+    while start + 2 * pace + hold_s < duration_s:
+        goal = mask * np.asarray(amplitude_deg) * rng.uniform(0.8, 1.05)
+        s = min_jerk((t - start) / pace) - min_jerk((t - start - pace - hold_s) / pace)
+        q += s[:, None] * goal
+        start += 2 * pace + hold_s + rng.uniform(*pause_s)
+    return np.deg2rad(np.asarray(q0_deg) + q)
+
+
+# -- onsets and EMG --------------------------------------------------------------------------------------
+
+def onset(x: np.ndarray, dt: float, frac: float = 0.05) -> float:
+    """Time (s) at which x (T,) or (T, n) first departs from its initial value by `frac` of its largest
+    departure (summed over columns: a change in any channel, up or down, counts)."""
+    x = np.asarray(x, float)
+    dev = np.abs(x - x[0])
+    dev = dev.sum(axis=1) if dev.ndim == 2 else dev
+    return int(np.argmax(dev >= frac * dev.max())) * dt
+
+
+def onsets(result: Result, arm: myoarm.MyoArm, joint: int = 2, frac: float = 0.05) -> dict:
+    """Onset times (s), for a movement from rest, of: the 9 electrode channels' excitation ("emg", any
+    channel changing, including an antagonist falling silent), the elbow flexor channels' rise ("agonist":
+    biceps, brachialis, brachioradialis pooled), the muscle-model input ("input"), the muscles' torque on the
+    moving coordinate ("force") and the joint's velocity ("motion"), each at `frac` of its largest change."""
+    dt = result.dt
+    ch = arm.channels(result.excitation)
+    flex = ch[:, [arm.channel_names.index(n) for n in ("biceps_brachii", "brachialis", "brachioradialis")]]
+    coord = 2 if joint == 2 else 1  # the model's elbow coordinate; exo3's shoulder joints move the elevation
+    return {
+        "emg": onset(ch, dt, frac),
+        "agonist": onset(np.maximum(flex.sum(1) - flex[0].sum(), 0.0), dt, frac),
+        "input": onset(arm.channels(result.u), dt, frac),
+        "force": onset(result.muscle_torque[:, coord], dt, frac),
+        "motion": onset(np.gradient(result.q_sim[:, joint], dt), dt, frac),
+    }
+
+
+def emg(rng: np.random.Generator, result: Result, arm: myoarm.MyoArm, traits: dict, session: int,
+        cfg: myo.MyoConfig, fatigue: float = 0.0) -> np.ndarray:
+    """Raw EMG (n_emg, 9) in mV at `signals.EMG_HZ` from the excitations of `result` (what the electrodes see),
+    with the existing generator's carrier, fatigue, electrodes, crosstalk, mains and noise (tasks/myo.py)."""
+    exc = arm.channels(result.excitation)
+    t_sim = np.arange(len(exc)) * result.dt
+    n_emg = int(t_sim[-1] * S.EMG_HZ)
+    t_emg = np.arange(n_emg) / S.EMG_HZ
+    drive = np.stack([np.interp(t_emg, t_sim, exc[:, c]) for c in range(exc.shape[1])], 1)
+    hi_sos, lo_sos = myo.carrier_bands()
+    hi = scipy.signal.sosfilt(hi_sos, rng.normal(size=drive.shape), axis=0)
+    lo = scipy.signal.sosfilt(lo_sos, rng.normal(size=drive.shape), axis=0)
+    mix = 0.6 * fatigue
+    source = drive * (1.0 + 0.3 * fatigue) * (np.sqrt(1 - mix) * hi / hi.std() + np.sqrt(mix) * lo / lo.std()) * 0.5
+    out = myo.electrodes(source, traits, session, cfg)
+    mains = cfg.mains_mv * (1 + session) * np.sin(2 * np.pi * 50.0 * t_emg + rng.uniform(0, 2 * np.pi))[:, None]
+    return (out + mains + cfg.noise_mv * rng.normal(size=out.shape)).astype(np.float32)

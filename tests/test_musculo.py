@@ -1,0 +1,112 @@
+"""The reduced MyoSuite/MoBL arm (mjx_models.myoarm) and the excitations computed for it (tasks.musculo): the
+model loads and steps, static optimisation reproduces a required torque, the computed excitations drive a
+short elbow flexion within a stated tolerance (open loop and with feedback), and the electrodes' excitation
+changes before the muscles' force and before the motion."""
+
+from __future__ import annotations
+
+import warnings
+
+import jax
+import numpy as np
+import pytest
+
+pytest.importorskip("myo_sim", reason="myo-sim (MyoSuite's models) is not installed: pip install myo-sim==0.2.3")
+
+from mjx_models import myoarm  # noqa: E402
+from tasks import musculo, myo  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def arm() -> myoarm.MyoArm:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return myoarm.MyoArm()
+
+
+@pytest.fixture(scope="module")
+def flexion(arm):
+    """Elbow 15° → 75° → 15° (minimum jerk, 0.8 s each way) with the shoulder at 10° flexion, 10° abduction."""
+    dt = arm.mj_model.opt.timestep
+    q = musculo.reach(dt, (10, 10, 15), (0, 0, 60), rest_s=0.3, move_s=0.8, hold_s=0.3)
+    return {mode: musculo.simulate(arm, q, mode=mode) for mode in ("feedback", "open_loop")}
+
+
+def test_the_model_loads_and_steps(arm):
+    import mujoco
+
+    m = arm.mj_model
+    assert m.nq == m.nv == 14 and arm.G.shape == (14, 3)
+    assert m.nu == len(myoarm.SHOULDER_MUSCLES) + len(myoarm.ELBOW_MUSCLES) + 1
+    assert arm.channel_names == myo.MUSCLES  # the study's 9 electrodes, in the existing generator's order
+    d = arm.make_data(np.deg2rad([90.0, 45.0, 30.0]))
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        d.ctrl[:] = rng.uniform(0, 1, m.nu)
+        mujoco.mj_step(m, d)
+    assert np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.act))
+    # the girdle follows the elevation angle: qpos stays on qpos = G q (soft equality constraints)
+    q = d.qpos[arm.independent_dofs]
+    assert np.abs(d.qpos - arm.G @ q).max() < 1e-2
+
+
+def test_exo3_coordinates_round_trip():
+    q = np.deg2rad([[30.0, 20.0, 40.0], [90.0, 0.0, 10.0], [0.0, 90.0, 0.0], [-20.0, 10.0, 5.0], [60, 60, 100]])
+    np.testing.assert_allclose(myoarm.model_to_exo3(myoarm.exo3_to_model(q)), q, atol=1e-9)
+
+
+def test_static_optimisation_reproduces_the_required_torque(arm):
+    import mujoco
+
+    d = mujoco.MjData(arm.mj_model)
+    q, qd, qdd = np.deg2rad([80.0, 60.0, 70.0]), np.array([0.3, 0.5, -1.0]), np.array([2.0, 5.0, -8.0])
+    tau = musculo.inverse_dynamics(arm, d, q, qd, qdd)
+    assert np.abs(tau[1]) > 1.0  # holding the arm at 60° elevation takes real torque
+    A, c = musculo._muscle_terms(arm, d)
+    a, residual = musculo.static_optimisation(A, tau - c)
+    assert a.min() >= 0.0 and a.max() <= 1.0
+    np.testing.assert_allclose(A @ a + c, tau, atol=5e-3)
+    assert np.abs(residual).max() < 5e-3
+    # minimum Σa²: no other feasible activation found by a random search has a lower cost
+    rng = np.random.default_rng(1)
+    null = np.linalg.svd(A)[2][3:]  # directions that leave the torque unchanged
+    for _ in range(200):
+        b = a + null.T @ rng.normal(0.0, 0.02, len(null))
+        if b.min() >= 0 and b.max() <= 1:
+            assert b @ b >= a @ a - 1e-9
+
+
+def test_the_excitations_track_an_elbow_flexion(arm, flexion):
+    fb, ol = flexion["feedback"], flexion["open_loop"]
+    # with feedback (computed muscle control): within 0.5° RMS and 1° at worst on every joint
+    assert fb.tracking_rmse_deg.max() < 0.5 and fb.tracking_max_deg.max() < 1.0, fb.tracking_max_deg
+    # open loop, from the reference trajectory alone: the arm drifts, but stays within 2° RMS, 4° at worst
+    assert ol.tracking_rmse_deg.max() < 2.0 and ol.tracking_max_deg.max() < 4.0, ol.tracking_max_deg
+    assert np.abs(fb.residual).max() < 1e-2  # the muscles supply the whole torque (no reserve needed)
+    # the excitations are the whole story: replayed open loop they give the same movement (to rounding: the
+    # constraint solver's warm start differs by an extra mj_forward per step in `simulate`)
+    np.testing.assert_allclose(musculo.replay(arm, fb), fb.q_sim, atol=1e-9)
+    assert np.all((fb.u >= 0) & (fb.u <= 1)) and np.all(np.isfinite(fb.excitation))
+
+
+def test_excitation_onset_precedes_force_and_motion(arm, flexion):
+    p = musculo.default_params()
+    on = musculo.onsets(flexion["feedback"], arm)
+    assert on["input"] - on["emg"] == pytest.approx(p.emd_s, abs=1e-9)  # the electrodes lead by the EMD
+    emd = on["force"] - on["emg"]  # electromechanical delay: EMG onset to force onset
+    assert 0.03 <= emd <= 0.10, on  # Cavanagh & Komi 1979: ≈40–55 ms for the elbow flexors
+    assert 0.03 <= on["motion"] - on["emg"] <= 0.15, on
+
+
+def test_raw_emg_from_the_excitations(arm, flexion):
+    cfg = myo.small_config()
+    user = myo.sample_users(jax.random.PRNGKey(0), 2)[0]
+    traits = myo.user_traits(user, cfg)
+    res = flexion["feedback"]
+    x = musculo.emg(np.random.default_rng(0), res, arm, traits, session=1, cfg=cfg, fatigue=0.2)
+    assert x.shape == (int((len(res.u) - 1) * res.dt * 1925.125), 9) and x.dtype == np.float32
+    assert np.all(np.isfinite(x))
+    # the active channels carry more power than the silent ones (before crosstalk and noise)
+    active = arm.channels(res.excitation).max(0) > 0.03
+    power = (x**2).mean(0)
+    assert power[active].mean() > power[~active].mean()
