@@ -3,8 +3,8 @@
 1. Exported decoder: the attention CNN-LSTM (untrained parameters; the cost does not depend on their values)
    exported with `learners.export.save` and loaded with `load`, one (481, 21) window per call (250 ms of
    EMG + IMU features) — the study required < 10 ms; the aim is < 1 ms. Then the same with the window's
-   features computed from 1 s of raw streams first (`tasks.myo_online.window_features`), as the online
-   personalisation's loop does.
+   features computed from 1 s of raw streams first (`tasks.myo_online.window_features`), and with the
+   streaming features (`tasks.myo_online.OnlineFeatures`) taking one new 16 ms chunk, as the online loop does.
 2. Control loop: `bridge.loop.ControlLoop` against simulated actuator and encoder boards on pty pairs at
    the encoders' 500 Hz, EMG-free; the time one tick takes (read, control, safety, fsync'ed log, send) and
    the jitter of the tick period; plus the command → acknowledgement round trip over the pty.
@@ -63,8 +63,22 @@ def main() -> None:
         t0 = time.perf_counter()
         f(myo_online.window_features(emg, gyro, enc_deg))
         times.append(time.perf_counter() - t0)
-    print(f"window features from 1 s of raw streams (zero-phase envelope, gyro, encoders) + the decoder: "
-          f"{_ms(times)}")
+    print(f"window features by one causal pass over 1 s of raw streams + the decoder: {_ms(times)}")
+    online = myo_online.OnlineFeatures()
+    chunk = (rng.normal(0, 0.05, (30, 9)), rng.normal(0, 30, (3, 9)), rng.normal(30, 5, (8, 3)))
+    while online.push(*chunk) is None:  # fill the window
+        pass
+    feat, both = [], []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        w = online.push(*chunk)
+        t1 = time.perf_counter()
+        f(w)
+        both.append(time.perf_counter() - t0)
+        feat.append(t1 - t0)
+    print(f"streaming features of one new 16 ms chunk (30 EMG, 3 IMU, 8 encoder samples; the offline pipeline's "
+          f"filters with their state): {_ms(feat)}; + the decoder: {_ms(both)}; ratio to the 1 s recompute "
+          f"{np.median(both) / np.median(times):.2f}")
 
     act = boards.SimulatedBoard("actuator")
     enc = boards.SimulatedBoard("encoder", lambda: np.array([10.0, 5.0, 20.0]), rate_hz=500)

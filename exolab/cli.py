@@ -125,10 +125,30 @@ def cmd_personalize(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in (("epochs", args.epochs), ("eval_every", args.eval_every)) if v is not None}
     maml = dataclasses.replace(cfg.maml, **overrides)
     cfg = dataclasses.replace(cfg, decoder=decoder, maml=maml,
-                              seeds=args.seeds if args.seeds is not None else cfg.seeds, devices=args.devices)
+                              seeds=args.seeds if args.seeds is not None else cfg.seeds, devices=args.devices,
+                              horizon_ms=args.horizon_ms)
     if cfg.seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {cfg.seeds}")
+    if cfg.horizon_ms is not None and not cfg.horizon_ms > 0:
+        raise ValueError(f"--horizon-ms must be > 0, got {cfg.horizon_ms}")
     personalize.run(cfg, pathlib.Path(args.out), progress_factory=_Bar)
+    return 0
+
+
+@_reports()
+def cmd_horizon(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from exolab import horizon, personalize
+
+    if not args.horizons or min(args.horizons) <= 0:
+        raise ValueError(f"--horizons must be positive milliseconds, got {args.horizons}")
+    base = personalize.default_config()
+    overrides = {k: v for k, v in (("epochs", args.epochs), ("eval_every", args.eval_every)) if v is not None}
+    base = dataclasses.replace(base, small_data=args.small, seeds=args.seeds,
+                               maml=dataclasses.replace(base.maml, **overrides))
+    horizon.run(pathlib.Path(args.out), tuple(args.horizons), decoders=args.decoders, base=base,
+                progress_factory=_Bar)
     return 0
 
 
@@ -378,7 +398,27 @@ def build_parser() -> argparse.ArgumentParser:
     pz.add_argument("--epochs", type=int, help="outer epochs (default 100; 4000 with --full)")
     pz.add_argument("--eval-every", type=int, help="epochs between test evaluations (default 25; 100 --full)")
     pz.add_argument("--seeds", type=int, help="random restarts run as one vmapped program (default 1; 5 --full)")
+    pz.add_argument("--horizon-ms", type=float, help="time from the window's end to the last predicted sample "
+                    "(default: the dataset's, see docs/s1_personalisation.md)")
     pz.set_defaults(fn=cmd_personalize)
+    hz = sub.add_parser(
+        "horizon",
+        help="joint-angle error against prediction horizon for the baselines (and the decoders), unseen users",
+        description="Score the encoder extrapolations (hold, constant velocity, constant acceleration) at each "
+        "horizon on the unseen users of `exolab personalize`'s scenario, apply the default-horizon rule on the "
+        "training users, and with --decoders run `exolab personalize` at every horizon (one folder each, a "
+        "rerun resumes). Writes results.json, table.md and horizon.png to --out.",
+        epilog=DATASET_CACHE_NOTE,
+    )
+    hz.add_argument("--horizons", type=_csv(float), default=[40, 52, 80, 120, 160, 200, 250, 300],
+                    help="comma-separated horizons, ms (default: 40,52,80,120,160,200,250,300)")
+    hz.add_argument("--decoders", action="store_true", help="also train and score the learners at every horizon")
+    hz.add_argument("--epochs", type=int, help="learners' outer epochs (default: as exolab personalize)")
+    hz.add_argument("--eval-every", type=int, help="epochs between test evaluations (default: as personalize)")
+    hz.add_argument("--seeds", type=int, default=1, help="learners' seeds (default: 1)")
+    hz.add_argument("--small", action="store_true", help="the quick simulated dataset")
+    hz.add_argument("--out", default="runs/horizon", help="output folder (default: %(default)s)")
+    hz.set_defaults(fn=cmd_horizon)
     sw = sub.add_parser(
         "sweep",
         help="the study's Table I grid: decoders × N-way × K-shot × seeds, resumable",
