@@ -3,7 +3,7 @@
 1. Exported decoder: the attention CNN-LSTM (untrained parameters; the cost does not depend on their values)
    exported with `learners.export.save` and loaded with `load`, one (481, 21) window per call (250 ms of
    EMG + IMU features) — the study required < 10 ms; the aim is < 1 ms. Then the same with the window's
-   features computed from 1 s of raw streams first (`tasks.myo_online.window_features`), and with the
+   features computed by one fresh causal pass over 1 s of raw streams first, and with the
    streaming features (`tasks.myo_online.OnlineFeatures`) taking one new 16 ms chunk, as the online loop does.
 2. Control loop: `bridge.loop.ControlLoop` against simulated actuator and encoder boards on pty pairs at
    the encoders' 500 Hz, EMG-free; the time one tick takes (read, control, safety, fsync'ed log, send) and
@@ -29,6 +29,7 @@ from bridge.loop import ControlLoop, LoopConfig
 from learners import export
 from learners.networks.decoders import make_controller_fn, make_decoder
 from tasks import myo_online
+from tasks import signals as S
 
 
 def _ms(x) -> str:
@@ -61,7 +62,7 @@ def main() -> None:
     times = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
-        f(myo_online.window_features(emg, gyro, enc_deg))
+        f(S.causal_features(emg, gyro, np.deg2rad(enc_deg))[-481:])
         times.append(time.perf_counter() - t0)
     print(f"window features by one causal pass over 1 s of raw streams + the decoder: {_ms(times)}")
     online = myo_online.OnlineFeatures()

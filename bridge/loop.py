@@ -9,7 +9,10 @@ Each tick (`step`, at `rate_hz`):
    the tick, and wait for it at most `decoder_deadline_s`: a result not there by then is dropped and the tick
    (and every tick until a result is on time) commands zero, "decoder late". The window is the last `window`
    EMG samples, or with `features` whatever `features(emg (emg_buffer, C), aux (aux_buffer, A), encoders
-   (encoder_buffer, 3) deg)` makes of the buffered streams (newest sample last; run and timed with the decoder);
+   (encoder_buffer, 3) deg)` makes of the buffered streams (newest sample last; run and timed with the decoder),
+   or, when `features` is a streaming extractor (a `push` method), the newest window that
+   `features.push(emg (n, C), aux (m, A), encoders (k, 3) deg)` returns for each tick's new samples (its
+   filters carry their state from tick to tick, as the offline pipeline's do; it returns None until full);
 4. pressure = Kp (q_ref − q) − Kd q̇ + gravity_fn(q) (the study's Kp = 32, Kd = 4.5, psi per rad and per rad/s);
 5. zero pressure while any link is silent past its timeout (default: the encoders `ENCODER_TIMEOUT_PERIODS`
    control periods, EMG and IMU `STREAM_TIMEOUT_PERIODS`) or the decoder is late; `safety.clamp` always;
@@ -140,6 +143,8 @@ class ControlLoop:
                              f"({config.window}, {n_in}): set LoopConfig.window and emg_channels to match")
         self.actuator, self.encoders, self.log, self.cfg = actuator, encoders, log, config
         self.emg, self.aux, self.decoder, self.features = emg, aux, decoder, features
+        self._stream = features if hasattr(features, "push") else None
+        self._window: np.ndarray | None = None  # the streaming extractor's newest window
         self.gravity_fn = gravity_fn or (lambda q: np.zeros(3))
         self.q_ref = np.zeros(3) if reference_deg is None else np.asarray(reference_deg, float)
         now = time.monotonic()
@@ -182,26 +187,37 @@ class ControlLoop:
                 self.qd = (q - q0) / (t - t0)
             self.q = q
             self.watchdog.kick("encoders", now)
-        if raw["encoders"]:
-            self._enc_buf = _push(self._enc_buf, np.array(raw["encoders"])[:, :3])
+        new_enc = np.array(raw["encoders"]).reshape(-1, 5)[:, :3]
+        if len(new_enc):
+            self._enc_buf = _push(self._enc_buf, new_enc)
+        new_emg = np.zeros((0, self._emg_buf.shape[1]), np.float32)
         if self.emg is not None:
             x = raw["emg"] = self.emg.read()
             if len(x):
                 if self.cfg.emg_channels:
                     x = x[:, list(self.cfg.emg_channels)]
+                new_emg = x
                 self._emg_buf = _push(self._emg_buf, x)
                 self._emg_new += len(x)
                 self._emg_power = (len(x), float(np.mean(np.square(x, dtype=np.float64))))
                 self.watchdog.kick("emg", now)
+        new_aux = np.zeros((0, self._aux_buf.shape[1]), np.float32)
         if self.aux is not None:
             x = raw["aux"] = self.aux.read()
             if len(x):
+                new_aux = x
                 self._aux_buf = _push(self._aux_buf, x)
                 self.watchdog.kick("aux", now)
+        if self._stream is not None and len(new_emg):
+            w = self._stream.push(new_emg, new_aux, new_enc)
+            self._window = self._window if w is None else w
         return raw
 
     def _infer(self, emg, aux, enc) -> np.ndarray:
-        x = self.features(emg, aux, enc) if self.features else emg[-self.cfg.window:]
+        if self._stream is not None:
+            x = emg  # the streaming extractor's window
+        else:
+            x = self.features(emg, aux, enc) if self.features else emg[-self.cfg.window:]
         return np.asarray(self.decoder(x), np.float64).reshape(-1)
 
     def _decode(self) -> None:
@@ -213,8 +229,13 @@ class ControlLoop:
             return
         if self._emg_new < self.cfg.hop:
             return
+        if self._stream is not None and self._window is None:
+            return  # the extractor's window is not full yet
         self._emg_new = 0
-        self._beside.submit(self._emg_buf, self._aux_buf, self._enc_buf)  # _push makes new arrays: no copy
+        if self._stream is not None:
+            self._beside.submit(self._window, None, None)
+        else:
+            self._beside.submit(self._emg_buf, self._aux_buf, self._enc_buf)  # _push makes new arrays: no copy
         done, out = self._beside.poll(self.cfg.decoder_deadline_s)
         self._late = not done
         if done and out.size >= 3:

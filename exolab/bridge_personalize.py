@@ -4,9 +4,9 @@
    code; orbax checkpoints under out/checkpoints, so a rerun reuses them).
 2. One of the 2 unseen users wears the simulated exoskeleton (`exolab.online_rig.RigProcess`: MJX exo3, their
    muscles, their raw EMG and IMUs on a Trigno-shaped stream, the two boards on pty pairs). The host runs
-   `bridge.loop.ControlLoop` at `rate_hz`: every 30 EMG samples the window's features
-   (`tasks.myo_online.window_features`) go through the decoder, whose predicted joint angle (52 ms ahead)
-   is the PD + gravity law's reference, at the offline generator's assistance level.
+   `bridge.loop.ControlLoop` at `rate_hz`: every 30 EMG samples the window's features (the offline
+   generator's causal pipeline, streaming: `tasks.myo_online.OnlineFeatures`) go through the decoder, whose
+   predicted joint angle (52 ms ahead) is the PD + gravity law's reference, at the offline generator's assistance level.
 3. Before adaptation (meta-parameters): task 1 — follow a displayed reach (all three joints) with the hand
    inside a `band_cm` band around its path — `reps_task1` times; the first repetition's decoder windows and
    the angles the encoders then read become the support set. Task 2 — lift `load_kg` onto a surface at
@@ -273,10 +273,10 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | No
         links.append(lg)
         cfg = LoopConfig(rate_hz=job.rate_hz, kp=job.assist * robot.config.kp, kd=job.assist * robot.config.kd,
                          emg_channels=tuple(range(len(myo.MUSCLES))), window=mm["window"],
-                         emg_buffer=int(S.EMG_HZ), velocity_window_s=0.004,
+                         velocity_window_s=0.004,
                          limits=safety.Limits(max_velocity_dps=360.0))
         gyro = list(ports["aux_gyro"])
-        features = lambda e, a, q: myo_online.window_features(e, a[:, gyro], q, mm["window"])  # noqa: E731
+        features = myo_online.OnlineFeatures(mm["myo_cfg"], mm["window"], gyro_columns=gyro)
         loop = ControlLoop(act, enc, lg, cfg, emg=emg, decoder=None if job.oracle else decoder,
                            gravity_fn=gravity_fn, reference_deg=np.asarray(robot.config.init_qpos_deg, float),
                            aux=aux, features=features)

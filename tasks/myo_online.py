@@ -90,32 +90,28 @@ class OnlineFeatures:
     from the stream's first sample on, every window equals the offline window ending at the same sample.
     """
 
-    def __init__(self, cfg: myo.MyoConfig | None = None, window: int | None = None):
+    def __init__(self, cfg: myo.MyoConfig | None = None, window: int | None = None, gyro_columns=None):
         cfg = cfg or myo.default_config()
         self.stream = S.StreamingFeatures(**myo.feature_options(cfg))
         self.buf = np.zeros((window or cfg.window, 21), np.float32)
         self.n = 0
+        self.gyro_columns = None if gyro_columns is None else list(gyro_columns)  # of a wider IMU frame
+        self.started = False
 
     def push(self, emg, gyro, encoders_deg) -> np.ndarray | None:
+        """The streams start together: EMG that arrives before the IMU and encoders have each delivered a sample
+        is dropped (a live rig's streams start at different instants)."""
+        gyro = np.asarray(gyro)
+        if self.gyro_columns is not None:
+            if gyro.ndim != 2:
+                raise ValueError(f"gyro must be (samples, channels), got shape {gyro.shape}")
+            gyro = gyro[:, self.gyro_columns]
+        if not self.started:
+            if not (len(gyro) and len(encoders_deg)):
+                return None
+            self.started = True
         rows = self.stream.push(emg, gyro, np.deg2rad(np.asarray(encoders_deg, np.float64)))
         w = len(self.buf)
         self.buf = np.concatenate([self.buf, rows])[-w:]
         self.n += len(rows)
         return self.buf.copy() if self.n >= w else None
-
-
-def window_features(emg: np.ndarray, gyro: np.ndarray, encoders_deg: np.ndarray, window: int = 481) -> np.ndarray:
-    """The fused input (window, 21) from buffered streams (newest sample last, all three ending at the same
-    instant): one fresh causal pass (`signals.StreamingFeatures`) over the buffers, its newest `window` rows.
-
-    emg (N, 9) raw mV at 1925.125 Hz (N ≥ window; ~1 s lets the envelope filter settle), gyro (Na, 9) deg/s at
-    148.148 Hz, encoders_deg (Nq, 3) at 500 Hz. `OnlineFeatures` carries the filters' state instead and so
-    equals the offline pipeline exactly.
-    """
-    if len(emg) < window:
-        raise ValueError(f"need at least {window} EMG samples, got {len(emg)}")
-    # align the slower streams' start with the EMG buffer's start: drop their older samples
-    span = len(emg) / S.EMG_HZ
-    gyro = gyro[max(0, len(gyro) - int(np.ceil(span * S.IMU_HZ))):]
-    encoders_deg = encoders_deg[max(0, len(encoders_deg) - int(np.ceil(span * S.ENCODER_HZ))):]
-    return OnlineFeatures(window=window).push(emg, gyro, encoders_deg)

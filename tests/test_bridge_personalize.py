@@ -45,30 +45,34 @@ def test_streamed_emg_has_the_offline_generators_amplitude_in_any_chunking(user)
         myo_online.EmgSynth(traits, cfg, seed=0, session=cfg.n_sessions)
 
 
-def test_window_features_match_the_offline_pipeline_away_from_the_buffer_edge(user):
+def test_online_features_of_the_simulated_wearer_equal_the_offline_pipeline_over_the_whole_window(user):
+    """The streams start at different instants, as on a rig: EMG before the IMU and encoders have delivered is
+    dropped, and from then on every window equals the offline pipeline's on the streams as received."""
     u, traits, cfg = user
     n = int(3 * S.EMG_HZ)
     t = np.arange(n) / S.EMG_HZ
     tau = np.stack([10 * np.sin(2 * np.pi * 0.5 * t) + 10, 2 + 0 * t, 5 * (1 + np.cos(2 * np.pi * 0.7 * t))], 1)
     emg = myo_online.EmgSynth(traits, cfg, seed=0)(tau)
     ti, te = np.arange(int(3 * S.IMU_HZ)) / S.IMU_HZ, np.arange(int(3 * S.ENCODER_HZ)) / S.ENCODER_HZ
-    gyro = np.stack([40 * np.sin(2 * np.pi * 0.5 * ti + k) for k in range(9)], 1)
+    gyro = np.stack([40 * np.sin(2 * np.pi * 0.5 * ti + k) for k in range(12)], 1)  # a wider IMU frame
     enc = np.stack([0.5 + 0.3 * np.sin(2 * np.pi * 0.4 * te + k) for k in range(3)], 1)
-    fused, _ = myo.process_repetition(emg, gyro, enc)
-    end_s = 2.5  # the window ends here; the host has seen only the streams up to now
-    e_end, i_end, q_end = int(end_s * S.EMG_HZ), int(end_s * S.IMU_HZ), int(end_s * S.ENCODER_HZ)
-    x = myo_online.window_features(emg[e_end - 1925:e_end], gyro[i_end - 150:i_end],
-                                   np.rad2deg(enc[q_end - 500:q_end]), 481)
-    ref = fused[e_end - 481:e_end]
-    assert x.shape == (481, 21) and x.dtype == np.float32
-    first = slice(0, 240)  # the older half of the window: the zero-phase filters' end effects have faded
-    env_err = np.abs(x[first, :9] - ref[first, :9]).mean() / np.abs(ref[first, :9]).mean()
-    assert env_err < 0.1, env_err
-    np.testing.assert_allclose(x[:, 18:], ref[:, 18:], atol=0.01)  # joint angles, rad
-    gyr_err = np.abs(x[first, 9:18] - ref[first, 9:18]).mean() / np.abs(ref[first, 9:18]).mean()
-    assert gyr_err < 0.1, gyr_err
-    with pytest.raises(ValueError, match="at least 481 EMG samples"):
-        myo_online.window_features(emg[:100], gyro, enc, 481)
+    cols = [0, 2, 4, 5, 6, 7, 8, 9, 11]
+    fused, _ = myo.process_repetition(emg, gyro[:, cols], enc, cfg)
+    online = myo_online.OnlineFeatures(cfg, gyro_columns=cols)
+    assert online.push(emg[:30], gyro[:0], np.rad2deg(enc[:8])) is None  # no IMU sample yet: dropped
+    held = lambda i, fs: int(np.floor(i * fs / S.EMG_HZ + 1e-9))  # noqa: E731
+    emg, gyro, enc = emg[30:], gyro[2:], enc[8:]  # from the next chunk on, all three streams deliver
+    fused_late, _ = myo.process_repetition(emg, gyro[:, cols], enc, cfg)
+    windows = 0
+    for i1 in range(30, len(emg) + 1, 30):
+        i0 = i1 - 30
+        a, b = (held(i0 - 1, S.IMU_HZ) + 1 if i0 else 0), held(i1 - 1, S.IMU_HZ) + 1
+        c, d = (held(i0 - 1, S.ENCODER_HZ) + 1 if i0 else 0), held(i1 - 1, S.ENCODER_HZ) + 1
+        w = online.push(emg[i0:i1], gyro[a:b], np.rad2deg(enc[c:d]))
+        if w is not None:
+            np.testing.assert_allclose(w, fused_late[i1 - 481 : i1], rtol=1e-4, atol=1e-5)
+            windows += 1
+    assert windows > 100 and fused.shape == (n, 21)
 
 
 def test_plan_starts_and_ends_at_rest_holds_the_goal_and_its_velocity_is_its_derivative():
