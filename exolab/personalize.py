@@ -56,6 +56,7 @@ class PersonalizeConfig:
     scratch_lr: float = 1e-3
     horizon_ms: float | None = None  # time to the last predicted sample (synthetic data; None: the dataset's)
     kinematics_only: bool = True  # also train the kinematics-only decoder (the headline comparison)
+    residual: bool = True  # decoders predict the change from the last encoder reading (synthetic data)
     devices: int = 1  # split the seeds over this many devices (seeds must divide)
 
 
@@ -130,7 +131,13 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
     S = cfg.seeds
     norm, pools = seeded(st, S), seeded(split, S)
     horizon = ts.horizon // ts.target_stride
-    dec = make_decoder(decoder_name, horizon, ts.targets.shape[-1])
+    kin = meta["kinematic_channels"]
+    residual = ()
+    if cfg.residual and kin is not None:
+        if not all(np.allclose(a[kin], b, rtol=1e-4) for a, b in zip(st[0], st[1], strict=True)):
+            raise ValueError("residual decoding needs the encoder channels normalised like the targets")
+        residual = tuple(kin)
+    dec = make_decoder(decoder_name, horizon, ts.targets.shape[-1], residual=residual)
     example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
     keys = jax.random.split(jax.random.fold_in(key, 1), S)
     params0 = dec.init_seeds(keys, example)
@@ -143,7 +150,6 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
     histories, states = {}, {}
     pooled = make_pooled(mc, decoder_predict(dec.with_conv(pooled_conv(S))), lr=cfg.pooled_lr)
     learners = [("maml", maml), ("pooled", pooled)]
-    kin = meta["kinematic_channels"]
     evaluators = {}
     if kin is not None and cfg.kinematics_only:
         mask = jnp.zeros(ts.signals.shape[-1]).at[jnp.asarray(kin)].set(1.0)
@@ -275,9 +281,9 @@ def _write_json(path: pathlib.Path, obj) -> None:
     export.atomic_write(path, (json.dumps(export.jsonable(obj), indent=2) + "\n").encode())
 
 
-def _ms(v) -> str:
+def _ms(v, fmt: str = ".3f") -> str:
     a = np.asarray(v, float)
-    return f"{a.mean():.3f} ± {a.std():.3f}" if a.size > 1 else f"{a.mean():.3f}"
+    return f"{a.mean():{fmt}} ± {a.std():{fmt}}" if a.size > 1 else f"{a.mean():{fmt}}"
 
 
 def format_summary(results: dict) -> str:
@@ -288,7 +294,7 @@ def format_summary(results: dict) -> str:
             "|---|---|" + ("---|" if deg else "")]
     entries = [("maml, before adaptation", results["maml_before_adaptation"])] + list(results["final"].items())
     for name, r in entries:
-        rows.append(f"| {name} | {_ms(r['mse'])} |" + (f" {_ms(r['rmse_deg'])} |" if "rmse_deg" in r else ""))
+        rows.append(f"| {name} | {_ms(r['mse'], '.3g')} |" + (f" {_ms(r['rmse_deg'])} |" if "rmse_deg" in r else ""))
     t = results["timing"]
     best = min(results["final"], key=lambda k: np.mean(results["final"][k]["mse"]))
     seeds = results["config"]["seeds"]

@@ -212,3 +212,19 @@ def test_pooled_training_uses_nn_conv_for_one_weight_set_and_the_backend_default
     assert decoders.pooled_conv(1) == "xla" and decoders.pooled_conv(2) == decoders.pooled_conv(5) == "patches"
     monkeypatch.setattr(decoders.jax, "default_backend", lambda: "gpu")
     assert decoders.pooled_conv(1) == decoders.pooled_conv(5) == "xla"
+
+
+def test_a_residual_decoder_predicts_the_change_from_the_last_reading_of_its_channels():
+    plain = make_decoder("attention_cnn_lstm", horizon=3, out_dim=2, conv="xla")
+    res = make_decoder(**(plain.describe() | {"residual": [4, 1]}))
+    assert res.describe()["residual"] == [4, 1] and res.with_conv("patches").residual == (4, 1)
+    x = jax.random.normal(jax.random.PRNGKey(0), (32, 6))
+    params = plain.init(jax.random.PRNGKey(1), x)
+    np.testing.assert_allclose(res.apply(params, x), plain.apply(params, x) + x[-1, jnp.array([4, 1])], atol=1e-6)
+    y = jnp.ones((3, 2))  # teacher forcing feeds the changes the network predicts
+    k = jax.random.PRNGKey(2)
+    np.testing.assert_allclose(res.apply(params, x, y, 1.0, k),
+                               plain.apply(params, x, y - x[-1, jnp.array([4, 1])], 1.0, k) + x[-1, jnp.array([4, 1])],
+                               atol=1e-6)
+    with pytest.raises(ValueError, match="one input channel per output"):
+        make_decoder("bilstm", horizon=3, out_dim=2, residual=[0])

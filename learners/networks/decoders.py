@@ -225,6 +225,7 @@ class Decoder:
     out_dim: int
     hparams: dict[str, Any]
     module: nn.Module
+    residual: tuple[int, ...] = ()  # input channels the output is relative to (see make_decoder)
 
     def init(self, key, window) -> Any:
         """Parameters for windows shaped like `window` (W, C)."""
@@ -241,11 +242,16 @@ class Decoder:
 
     def apply(self, params, window, targets=None, teacher_forcing: float = 0.0, key=None):
         """Future positions (T, D) for one window (W, C); targets (T, D) enable teacher forcing."""
-        return self.module.apply(params, window, targets, teacher_forcing, key)
+        if not self.residual:
+            return self.module.apply(params, window, targets, teacher_forcing, key)
+        last = window[-1, jnp.asarray(self.residual)]  # (D,): the network predicts the change from it
+        targets = None if targets is None else targets - last
+        return self.module.apply(params, window, targets, teacher_forcing, key) + last
 
     def describe(self) -> dict[str, Any]:
         """JSON description that `make_decoder(**desc)` rebuilds."""
-        return {"name": self.name, "horizon": self.horizon, "out_dim": self.out_dim, **self.hparams}
+        extra = {"residual": list(self.residual)} if self.residual else {}
+        return {"name": self.name, "horizon": self.horizon, "out_dim": self.out_dim, **self.hparams, **extra}
 
     def with_conv(self, conv: str) -> Decoder:
         """The same function and parameter tree with the CNN encoder's convolutions as `conv` (no-op without one).
@@ -255,7 +261,8 @@ class Decoder:
         `pooled_conv` for several seeds' weights vmapped together)."""
         if self.name not in CONVOLUTIONAL or self.hparams.get("conv", "xla") == conv:
             return self
-        return make_decoder(self.name, self.horizon, self.out_dim, **(self.hparams | {"conv": conv}))
+        return make_decoder(self.name, self.horizon, self.out_dim, residual=self.residual,
+                            **(self.hparams | {"conv": conv}))
 
 
 @functools.partial(jax.jit, static_argnums=0)
@@ -299,11 +306,16 @@ def default_unroll() -> int:
     return 8 if jax.default_backend() == "gpu" else 1  # "gpu" for CUDA and ROCm alike
 
 
-def make_decoder(name: str, horizon: int, out_dim: int, **hparams) -> Decoder:
+def make_decoder(name: str, horizon: int, out_dim: int, residual=(), **hparams) -> Decoder:
     """Build decoder `name` (one of DECODERS) predicting `horizon` future samples of `out_dim` values.
 
     A recurrent decoder given no `unroll` gets `default_unroll()` (recorded in its hparams when not 1), a
-    convolutional one given no `conv` gets `default_conv()` (recorded when not "xla")."""
+    convolutional one given no `conv` gets `default_conv()` (recorded when not "xla"). `residual`: out_dim
+    input channels that measure the predicted quantity (in the targets' units); the network then predicts the
+    change from their last value in the window, and the decoder adds it back."""
+    residual = tuple(int(c) for c in residual)
+    if residual and len(residual) != out_dim:
+        raise ValueError(f"residual needs one input channel per output ({out_dim}), got {residual}")
     if name not in _MODULES:
         raise ValueError(f"unknown decoder {name!r}; choose one of {', '.join(DECODERS)}")
     if hparams.get("lstm", "fused") not in LSTM_IMPLS:
@@ -314,7 +326,8 @@ def make_decoder(name: str, horizon: int, out_dim: int, **hparams) -> Decoder:
         hparams["unroll"] = unroll
     if name in CONVOLUTIONAL and "conv" not in hparams and (conv := default_conv()) != "xla":
         hparams["conv"] = conv
-    return Decoder(name, horizon, out_dim, dict(hparams), _MODULES[name](horizon=horizon, out_dim=out_dim, **hparams))
+    return Decoder(name, horizon, out_dim, dict(hparams), _MODULES[name](horizon=horizon, out_dim=out_dim, **hparams),
+                   residual)
 
 
 def make_inference_fn(decoder: Decoder):
