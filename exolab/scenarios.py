@@ -169,6 +169,7 @@ def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool
         description["outer_decay"] = outer_decay
     if movement_split != "load":
         description["movement_split"] = movement_split
+    as_saved = json.loads(json.dumps(description))  # what a finished scenario's JSON holds: lists for tuples
     done_dir = out / "scenarios"
     results, todo = {}, []
     for sc in scenarios:
@@ -177,8 +178,8 @@ def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool
             todo.append(sc)
             continue
         saved = json.loads(f.read_text())
-        if saved["description"] != description:
-            diff = _differences(saved["description"], description)
+        if saved["description"] != as_saved:
+            diff = _differences(saved["description"], as_saved)
             raise ValueError(f"{out} holds results of a different run ({diff}); rerun with the same settings to "
                              f"resume, or use another --out")
         results[sc] = saved["results"]

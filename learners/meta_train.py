@@ -12,6 +12,7 @@ test_shots (S, m); norm: ((sig mean, sig std), (tgt mean, tgt std)), each array 
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 
 import chex
@@ -90,7 +91,7 @@ def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: i
     start = 0
     if checkpointer is not None and checkpointer.latest() is not None:
         start, state, history, saved = checkpointer.restore(state)
-        if saved != description:
+        if saved != json.loads(json.dumps(description)):  # as saved: JSON has lists for tuples, str keys
             raise ValueError(f"{checkpointer.directory} holds a checkpoint of a different run ({saved}); "
                              f"resume with the same settings, or use another output directory")
     if mesh is not None and mesh.devices.size > 1:
