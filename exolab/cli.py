@@ -20,14 +20,33 @@ def _atomic_write_text(path: pathlib.Path, text: str) -> None:
 USER_ERRORS = (ValueError, FileNotFoundError)
 
 
+def _out_folder(path) -> pathlib.Path:
+    """`path` as the folder a command writes into (made later, by the command); a ValueError, before any work,
+    where it or a folder above it exists as something other than a folder."""
+    path = pathlib.Path(path)
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                what = "is an existing file" if p == path else f"would be inside {p}, an existing file"
+                raise ValueError(f"the output folder {path} {what}; pass --out a folder to write into (new or "
+                                 "existing), or move the file away")
+            break
+    return path
+
+
 def _reports(*errors: type[Exception]):
-    """Decorate a command: the exceptions named (default USER_ERRORS) print `error: <message>` and exit with 2."""
+    """Decorate a command: the exceptions named (default USER_ERRORS) print `error: <message>` and exit with 2.
+
+    A command's `--out`, where given, is checked first (`_out_folder`); commands whose default output folder
+    depends on other options check theirs where they compute it."""
     errors = errors or USER_ERRORS
 
     def wrap(cmd):
         @functools.wraps(cmd)
         def run(args: argparse.Namespace) -> int:
             try:
+                if getattr(args, "out", None):
+                    _out_folder(args.out)
                 return cmd(args)
             except errors as e:
                 print(f"error: {e}", file=sys.stderr)
@@ -38,6 +57,7 @@ def _reports(*errors: type[Exception]):
     return wrap
 
 
+@_reports()
 def cmd_simulate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -250,7 +270,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     kw = {k: v for k, v in (("steps", args.steps), ("lr", args.lr), ("tune_cycles", args.tune_cycles))
           if v is not None}
     job = tune.TuneJob(robot=args.robot, **kw)
-    tune.run(job, pathlib.Path(args.out or f"runs/tune_{args.robot}"), progress_factory=_TuneBar)
+    tune.run(job, _out_folder(args.out or f"runs/tune_{args.robot}"), progress_factory=_TuneBar)
     return 0
 
 
@@ -325,7 +345,7 @@ def cmd_bridge(args: argparse.Namespace) -> int:
                        load_kg=2.0 if args.load_kg is None else args.load_kg, oracle=args.oracle,
                        adapt_rest_s=args.adapt_rest_s, adapt_steps=args.adapt_steps,
                        adapt_optimizer=args.adapt_optimizer, adapt_lr=args.adapt_lr,
-                       seed=args.seed, out=args.out or "runs/bridge_personalize")
+                       seed=args.seed, out=str(_out_folder(args.out or "runs/bridge_personalize")))
     bar = _Bar("meta-training", job.meta_epochs)
     s = BP.run(job, progress=lambda e, n, r: bar.update(e, r), ports=ports)
     bar.close()
@@ -338,7 +358,7 @@ def cmd_bridge(args: argparse.Namespace) -> int:
 def _bridge_tracking(args: argparse.Namespace) -> int:
     from exolab import bridge_sim
 
-    out = args.out or "runs/bridge_sim"
+    out = str(_out_folder(args.out or "runs/bridge_sim"))
     rate = args.rate or 250.0
     s = bridge_sim.run(bridge_sim.SimRig(seconds=args.seconds, rate_hz=rate, load_kg=args.load_kg or 0.0,
                                          delay_margin_ms=tuple(args.delay_margin_ms), out=out))
@@ -364,7 +384,7 @@ def cmd_rl(args: argparse.Namespace) -> int:
                  if v is not None}
     cfg = rl.config_for(args.env, **overrides)
     cfg.ppo.validate()
-    rl.run(cfg, pathlib.Path(args.out or f"runs/rl_{args.env}"), progress_factory=_StepBar)
+    rl.run(cfg, _out_folder(args.out or f"runs/rl_{args.env}"), progress_factory=_StepBar)
     return 0
 
 

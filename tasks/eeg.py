@@ -88,11 +88,43 @@ def _check_signals(s: np.ndarray, path: Path) -> np.ndarray:
     return s.astype(np.float32)
 
 
+def _check_events(where, etyp, epos, edur, n_samples: int, first: int = 0) -> None:
+    """Refuse an event table whose columns differ in length or whose positions fall outside the signals.
+    `first` is the number the source gives the first sample (1 in the .npz port's `epos`)."""
+    if not len(etyp) == len(epos) == len(edur):
+        raise ValueError(f"{where}: the event table's columns differ in length ({len(etyp)} types, {len(epos)} "
+                         f"positions, {len(edur)} durations); the file is damaged or was cut wrongly: export "
+                         "it again with one type, position and duration per event")
+    bad = np.flatnonzero((epos < 0) | (epos >= n_samples))
+    if bad.size:
+        i = bad[0]
+        raise ValueError(f"{where}: {bad.size} of {len(epos)} event positions lie outside the recording's "
+                         f"{n_samples} samples numbered from {first} (the first: event {i}, type {etyp[i]}, at "
+                         f"{epos[i] + first}); the positions must be sample numbers of this recording"
+                         + (" counted from 1 (add 1 to 0-based ones)" if first == 1 else ""))
+
+
+def _check_labels(where, labels: np.ndarray) -> np.ndarray:
+    bad = ~np.isin(labels, (1, 2, 3, 4))
+    if bad.any():
+        raise ValueError(f"{where}: class labels must be 1..4 (left hand, right hand, feet, tongue); "
+                         f"{int(bad.sum())} of {labels.size} are not (e.g. {labels[bad][0]})")
+    return labels
+
+
 def load_labels(path) -> np.ndarray:
     """The evaluation session's true labels (N,) in 1..4 from `A0xE.mat` (key `classlabel`)."""
     from scipy.io import loadmat
 
-    return np.asarray(loadmat(_check_file(path))["classlabel"]).ravel().astype(int)
+    path = _check_file(path)
+    m = loadmat(path)
+    if "classlabel" not in m:
+        raise ValueError(f"{path}: no key 'classlabel'; expected the BCI IV 2a evaluation labels A0xE.mat")
+    raw = np.asarray(m["classlabel"], float).ravel()
+    if not np.isfinite(raw).all():
+        raise ValueError(f"{path}: {int((~np.isfinite(raw)).sum())} of the class labels are not numbers; "
+                         "expected one label 1..4 per trial")
+    return _check_labels(path, raw.astype(int))
 
 
 def load_npz(path, labels=None) -> Recording:
@@ -108,6 +140,7 @@ def load_npz(path, labels=None) -> Recording:
             subject=_subject_session(path)[0], session=_subject_session(path)[1],
             artifacts=z["artifacts"].ravel().astype(int) if "artifacts" in z.files else None,
         )
+    _check_events(path, rec.event_type, rec.event_pos, rec.event_dur, rec.signals.shape[0], first=1)
     rec.labels = None if labels is None else np.asarray(labels).ravel().astype(int)
     return rec
 
@@ -120,7 +153,7 @@ def load_gdf(path, labels=None) -> Recording:
     raw = mne.io.read_raw_gdf(path, preload=True, verbose="error")
     fs = float(raw.info["sfreq"])
     ann = raw.annotations
-    return Recording(
+    rec = Recording(
         signals=_check_signals(raw.get_data().T * 1e6, path),
         event_type=np.array([int(float(d)) for d in ann.description], int),
         event_pos=np.round(np.asarray(ann.onset) * fs).astype(int),
@@ -128,6 +161,8 @@ def load_gdf(path, labels=None) -> Recording:
         subject=_subject_session(path)[0], session=_subject_session(path)[1], fs=fs,
         labels=None if labels is None else np.asarray(labels).ravel().astype(int),
     )
+    _check_events(path, rec.event_type, rec.event_pos, rec.event_dur, rec.signals.shape[0])
+    return rec
 
 
 def load_bciiv2a(root, subject: int, session: int) -> Recording:
@@ -181,6 +216,8 @@ def _fill_nan(s: np.ndarray) -> np.ndarray:
 def trials(rec: Recording, window_s=WINDOW_FULL_S, exclude_rejected: bool = False) -> Trials:
     """Cut every trial (event 768) into x (N, 22, W) µV from trial start + window_s[0] to + window_s[1]."""
     et, ep = rec.event_type, rec.event_pos
+    where = f"subject {rec.subject} session {rec.session}"
+    _check_events(where, et, ep, rec.event_dur, rec.signals.shape[0])
     starts = ep[et == EV_TRIAL]
     if starts.size == 0:
         raise ValueError(f"subject {rec.subject} session {rec.session}: no trial-start events ({EV_TRIAL})")
@@ -196,14 +233,20 @@ def trials(rec: Recording, window_s=WINDOW_FULL_S, exclude_rejected: bool = Fals
             raise ValueError(f"subject {rec.subject} session {rec.session}: cues are 'unknown' (783); pass the "
                              "true labels (A0xE.mat, key classlabel) to the loader")
         if rec.labels.size != starts.size:
-            raise ValueError(f"{rec.labels.size} labels for {starts.size} trials")
-        y = rec.labels - 1
+            raise ValueError(f"{where}: {rec.labels.size} labels for {starts.size} trials; pass the label file "
+                             "of this session (A0xE.mat)")
+        y = _check_labels(where, rec.labels) - 1
     else:
         y = np.searchsorted(EV_CUES, cue)
     rejected = np.isin(starts, ep[et == EV_REJECTED])
     if rec.artifacts is not None and rec.artifacts.size == starts.size:
         rejected |= rec.artifacts.astype(bool)
     a, b = (int(round(w * rec.fs)) for w in window_s)
+    if b <= a:
+        raise ValueError(f"the window {window_s} s is empty: its end must come after its start")
+    if (starts + a < 0).any():
+        raise ValueError(f"{where}: a {window_s} s window starts before the recording does (a trial starts at "
+                         f"sample {starts.min()}); use a window that starts at or after the trial start")
     if (starts + b > rec.signals.shape[0]).any():
         raise ValueError(f"a {window_s} s window runs past the end of the recording")
     eeg = _fill_nan(rec.signals[:, :N_EEG])

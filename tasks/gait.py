@@ -49,6 +49,11 @@ class GaitRecording:
             raise ValueError("heel_strikes and sides must have the same length")
         if np.any(np.diff(self.heel_strikes) < 0):
             raise ValueError("heel strikes must be sorted in time")
+        outside = (self.heel_strikes < 0) | (self.heel_strikes >= self.acc.shape[0])
+        if outside.any():
+            raise ValueError(f"{self.name}: {int(outside.sum())} heel strikes lie outside the recording's "
+                             f"{self.acc.shape[0]} samples (e.g. at {self.heel_strikes[outside][0]}); the events "
+                             "must be sample indices of this recording")
 
     @property
     def n_samples(self) -> int:
@@ -138,15 +143,36 @@ def load_gaitmap(folder) -> GaitRecording:
     Bouts: the gait is split where consecutive heel strikes are more than 1 s apart (in the example, once: at
     the turn of the 2 × 20 m walk, where the reference has a missing step)."""
     folder = pathlib.Path(folder)
-    imu = np.loadtxt(_require(folder / "imu_sample.csv"), delimiter=",", skiprows=2)
-    with open(folder / "imu_sample.csv") as f:
+    imu_path, ev_path = _require(folder / "imu_sample.csv"), _require(folder / "stride_events_sample.csv")
+    with open(imu_path) as f:
         sensors = f.readline().strip().split(",")[1:]
         axes = f.readline().strip().split(",")[1:]
-    col = {(s, a): i + 1 for i, (s, a) in enumerate(zip(sensors, axes, strict=True))}
+    col = {(s, a): i + 1 for i, (s, a) in enumerate(zip(sensors, axes, strict=False))}
+    missing = [f"{s}/acc_{a}" for s in ("left_sensor", "right_sensor") for a in "xyz" if (s, f"acc_{a}") not in col]
+    if missing or len(sensors) != len(axes):
+        raise ValueError(f"{imu_path}: expected gaitmap's two header rows (sensor, axis) of equal length naming "
+                         f"acc_x/y/z of left_sensor and right_sensor; missing: {', '.join(missing) or 'none'}; "
+                         f"{DATA_HELP}")
+    imu = np.loadtxt(imu_path, delimiter=",", skiprows=2, ndmin=2)
+    if imu.shape[0] == 0 or imu.shape[1] != len(sensors) + 1:
+        raise ValueError(f"{imu_path}: {imu.shape[0]} samples of {imu.shape[1]} columns; expected samples with "
+                         f"the {len(sensors) + 1} columns its header names")
     acc = np.stack([np.stack([imu[:, col[(s, f"acc_{a}")]] for a in "xyz"], axis=1)
                     for s in ("left_sensor", "right_sensor")], axis=1)
-    ev = np.genfromtxt(_require(folder / "stride_events_sample.csv"), delimiter=",", names=True, dtype=None,
-                       encoding="utf-8")
+    with open(ev_path) as f:
+        header = f.readline().strip().split(",")
+    need = {"foot", "ic", "pre_ic"} - set(header)
+    if need:
+        raise ValueError(f"{ev_path}: no column(s) {sorted(need)} in its header {header}; expected gaitmap's "
+                         f"stride events (s_id, foot, start, end, ic, tc, min_vel, pre_ic); {DATA_HELP}")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # an empty table warns here and is refused below
+        ev = np.atleast_1d(np.genfromtxt(ev_path, delimiter=",", names=True, dtype=None, encoding="utf-8"))
+    if ev.size == 0:
+        raise ValueError(f"{ev_path} holds no strides (only its header); the gait job needs the reference heel "
+                         f"strikes: {DATA_HELP}")
     hs, sides = [], []
     for side, foot in enumerate(("left", "right")):
         mine = ev[ev["foot"] == foot]
@@ -155,6 +181,9 @@ def load_gaitmap(folder) -> GaitRecording:
         hs.append(times)
         sides.append(np.full(times.shape, side))
     hs, sides = np.concatenate(hs), np.concatenate(sides)
+    if hs.size < 2:
+        raise ValueError(f"{ev_path}: {hs.size} heel strikes (ic/pre_ic of feet 'left' and 'right'); a walk needs "
+                         "at least two")
     order = np.argsort(hs, kind="stable")
     hs, sides = hs[order], sides[order]
     return GaitRecording("gaitmap", "gaitmap", 204.8, acc, ("left_foot", "right_foot"), hs, sides,

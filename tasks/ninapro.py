@@ -21,6 +21,7 @@ from tasks.taskset import TaskSet, from_streams
 FS_HZ = 100.0
 N_MOVEMENTS = 12
 N_REPETITIONS = 10
+N_EMG, N_GLOVE = 10, 22
 DEFAULT_DIR = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "ninapro_db1_e1"
 
 
@@ -42,12 +43,26 @@ def load_subject(path: str | pathlib.Path) -> dict[str, np.ndarray]:
     missing = [k for k in ("emg", "glove", "restimulus", "rerepetition") if k not in d]
     if missing:
         raise ValueError(f"{path} is not a NinaPro DB1 file: keys {missing} missing")
-    return {
-        "emg": d["emg"].astype(np.float32),
-        "glove": d["glove"].astype(np.float32),
-        "restimulus": d["restimulus"].ravel().astype(np.int32),
-        "rerepetition": d["rerepetition"].ravel().astype(np.int32),
-    }
+    emg, glove = np.asarray(d["emg"]), np.asarray(d["glove"])
+    if emg.ndim != 2 or emg.shape[1] != N_EMG or glove.ndim != 2 or glove.shape[1] != N_GLOVE:
+        raise ValueError(f"{path}: expected emg (samples, {N_EMG}) and glove (samples, {N_GLOVE}) as in NinaPro DB1, "
+                         f"got emg {emg.shape} and glove {glove.shape}")
+    n = emg.shape[0]
+    labels = {"restimulus": N_MOVEMENTS, "rerepetition": N_REPETITIONS}
+    out = {"emg": emg.astype(np.float32), "glove": glove.astype(np.float32)}
+    for k, top in labels.items():
+        v = np.asarray(d[k], np.float64).ravel()
+        bad = ~np.isfinite(v) | (v != np.round(v)) | (v < 0) | (v > top)
+        if v.size != n or glove.shape[0] != n:
+            raise ValueError(f"{path}: emg, glove and {k} differ in length ({n}, {glove.shape[0]}, {v.size}); "
+                             "one value per sample expected")
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"{path}: {int(bad.sum())} of the {n} {k} labels are not whole numbers 0..{top} "
+                             f"(the first at sample {i}: {v[i]}); the file is damaged or not a NinaPro DB1 "
+                             "exercise-1 file: fix or replace it")
+        out[k] = v.astype(np.int32)
+    return out
 
 
 def segments(rec: dict[str, np.ndarray], movement: int) -> list[tuple[np.ndarray, np.ndarray]]:
