@@ -25,8 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.stats
 
+from exolab.personalize import BASELINE_NAMES
 from learners.checkpoint import Checkpointer
 from learners.export import atomic_write
+from learners.kinematic_baselines import make_baseline_evaluator, tune_fit
 from learners.maml import MAMLConfig, decoder_predict, make_maml, outer_adam
 from learners.meta_train import make_evaluator, train
 from learners.networks.decoders import make_decoder, pooled_conv
@@ -42,44 +44,87 @@ def _stack(trees):
 
 
 def scenario_setup(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key,
-                   standalone_conv: str | None = None, outer_decay: str = "constant", movement_split: str = "load"):
-    """What both learners of a scenario train on: (ts, pools, norm, keys, params0, {"maml": .., "standalone": ..}).
+                   standalone_conv: str | None = None, outer_decay: str = "constant", movement_split: str = "load",
+                   kinematics_only: bool = True):
+    """What the learners of a scenario train on: (ts, pools, norm, keys, params0, {"maml": .., "standalone": ..,
+    "maml_kinematics": ..}).
 
     Every array but ts has a leading seed axis S; seed s gets `scenario_split(..., seed=s)`, that split's
     normalisation statistics, and its own initialisation. The standalone model's CNN uses `standalone_conv`
     (default: `pooled_conv(seeds)`); MAML's outer learning rate follows `outer_decay` (`outer_adam`);
     `movement_split` is new_movements' split ("load": unloaded → loaded, "random": a random 11:3 per seed).
+    On the simulated data the decoders predict the change from the last encoder reading (`residual`) and, with
+    `kinematics_only`, a third learner is MAML on the same network with every channel but the encoders zeroed.
     """
     splits = [myo.scenario_split(ds, scenario, seed=s, movement_split=movement_split) for s in range(seeds)]
     pools = _stack(splits)
     norm = _stack([stats(ds.tasks, sp["train_tasks"], sp["train_shots"]) for sp in splits])
     ts = myo.scenario_tasks(ds, scenario)
-    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
+    kin = kinematic_channels(ts)
+    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1], residual=kin or ())
     keys = jax.random.split(jax.random.fold_in(key, 1), seeds)
     example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
     params0 = dec.init_seeds(keys, example)
     standalone = dec.with_conv(standalone_conv or pooled_conv(seeds))
-    learners = {"maml": make_maml(mc, decoder_predict(dec), outer_opt=outer_adam(mc, outer_decay)),
+    predict = decoder_predict(dec)
+    learners = {"maml": make_maml(mc, predict, outer_opt=outer_adam(mc, outer_decay)),
                 "standalone": make_pooled(mc, decoder_predict(standalone))}
+    if kin and kinematics_only:
+        mask = jnp.zeros(ts.signals.shape[-1]).at[jnp.asarray(kin)].set(1.0)
+        learners["maml_kinematics"] = make_maml(mc, lambda p, x: predict(p, x * mask),
+                                                outer_opt=outer_adam(mc, outer_decay))
     return ts, pools, norm, keys, params0, learners
+
+
+def kinematic_channels(ts) -> tuple[int, ...] | None:
+    """The simulated dataset's encoder channels (its targets, measured), or None for data without them."""
+    ch = tuple(myo.ENCODER_CHANNELS)
+    if ts.signals.shape[-1] <= max(ch):
+        return None
+    same = np.asarray(ts.signals[:, :, :, list(ch)] == ts.targets).all()
+    return ch if same else None
+
+
+def _baselines(ts, pools, norm, key, mc) -> dict:
+    """Per-seed z-scored MSE and RMSE (deg) of the encoder extrapolations on the learners' query windows; fit
+    lengths tuned on the first seed's training tasks."""
+    kin = kinematic_channels(ts)
+    if kin is None:
+        return {}
+    stride = ts.target_stride
+    offsets = np.arange(1, ts.horizon // stride + 1) * stride
+    ev = make_baseline_evaluator(ts, pools, norm, jax.random.fold_in(key, 2), kin, offsets, k_shot=mc.k_shot,
+                                 windows_per_shot=mc.eval_windows_per_shot)
+    norm0 = jax.tree.map(lambda a: np.asarray(a[0]), norm)
+    out = {}
+    for kind, name in BASELINE_NAMES.items():
+        fit = tune_fit(ts, np.asarray(pools["train_tasks"][0]), np.asarray(pools["train_shots"][0]), norm0,
+                       jax.random.fold_in(key, 4), kin, offsets, kind)
+        r = ev(kind, fit)
+        out[name] = {"mse": r["test/after"], "rmse_deg": r["test/after_rmse_deg"], "fit_samples": fit}
+    return out
 
 
 def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key, progress=None,
                  checkpoints: pathlib.Path | None = None, description: dict | None = None,
                  outer_decay: str = "constant", movement_split: str = "load") -> dict:
-    """MAML and the standalone model on `scenario` with `seeds` seeds; with `checkpoints` (a folder) each learner
-    checkpoints every evaluation and resumes from there (`description` identifies the run).
-    progress(epoch, total, record_or_None) counts both learners' epochs: total = 2 × mc.epochs."""
+    """MAML, the standalone model and (on the simulated data) MAML on the encoder channels only, on `scenario` with
+    `seeds` seeds, beside the encoder extrapolations; with `checkpoints` (a folder) each learner checkpoints every
+    evaluation and resumes from there (`description` identifies the run).
+    progress(epoch, total, record_or_None) counts every learner's epochs: total = n_learners × mc.epochs."""
     ts, pools, norm, keys, params0, learners = scenario_setup(ds, scenario, decoder, mc, seeds, key,
                                                               outer_decay=outer_decay, movement_split=movement_split)
-    ev = make_evaluator(learners["maml"], ts, pools, norm, jax.random.fold_in(key, 2))
+    ev_key = jax.random.fold_in(key, 2)  # one test episode for every learner
+    evs = {name: make_evaluator(learners[name], ts, pools, norm, ev_key) for name in learners if name != "standalone"}
+    evs["standalone"] = evs["maml"]  # the standalone model is tested with MAML's fine-tuning
     out = {}
+    n_learners = len(learners)
     for i, (name, learner) in enumerate(learners.items()):
-        step = None if progress is None else (lambda e, n, r, i=i: progress(i * n + e, 2 * n, r))
+        step = None if progress is None else (lambda e, n, r, i=i: progress(i * n + e, n_learners * n, r))
         ckpt = None if checkpoints is None else Checkpointer(checkpoints / scenario / name, every=mc.eval_every)
         try:
             _, out[name] = train(learner, params0, ts, pools, norm, keys, epochs=mc.epochs,
-                                 eval_every=mc.eval_every, evaluate=ev, progress=step, checkpointer=ckpt,
+                                 eval_every=mc.eval_every, evaluate=evs[name], progress=step, checkpointer=ckpt,
                                  description=(description or {}) | {"scenario": scenario, "learner": name})
         finally:
             if ckpt is not None:
@@ -93,7 +138,19 @@ def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, ke
             "standalone_rmse_deg": out["standalone"][-1]["test/before_rmse_deg"],
             "t": None if t is None else float(t.statistic), "p": None if t is None else float(t.pvalue),
             "maml_failures": int((maml_final > FAILURE_LOSS).sum()),
-            "standalone_failures": int((alone > FAILURE_LOSS).sum())}
+            "standalone_failures": int((alone > FAILURE_LOSS).sum()),
+            "baselines": _baselines(ts, pools, norm, key, mc)} | _kinematics_headline(out, maml_final, seeds)
+
+
+def _kinematics_headline(out: dict, maml_final, seeds: int) -> dict:
+    """MAML against its kinematics-only twin, paired over seeds (t-test), when the twin ran."""
+    if "maml_kinematics" not in out:
+        return {}
+    kin = np.asarray(out["maml_kinematics"][-1]["test/after"])
+    t = scipy.stats.ttest_rel(maml_final, kin) if seeds > 1 else None
+    return {"maml_kinematics": kin.tolist(), "maml_kinematics_rmse_deg": out["maml_kinematics"][-1][
+        "test/after_rmse_deg"], "kin_t": None if t is None else float(t.statistic),
+        "kin_p": None if t is None else float(t.pvalue)}
 
 
 def _differences(saved: dict, now: dict, prefix: str = "") -> str:
@@ -113,6 +170,29 @@ def _ms(v) -> str:
     return f"{a.mean():.4f} ± {a.std():.4f}"
 
 
+def baseline_table(results: dict) -> str:
+    """Joint-angle RMSE (deg) of every predictor per scenario, the same query windows, and which is lowest; MAML
+    against its kinematics-only twin paired over seeds."""
+    names = ["MAML", "MAML, kinematics only", "standalone", *BASELINE_NAMES.values()]
+    rows = ["| scenario | " + " | ".join(f"{n} (deg)" for n in names) + " | lowest | MAML vs kinematics only: t (p) |",
+            "|" + "---|" * (len(names) + 3)]
+    any_rows = False
+    for sc, r in results.items():
+        if not r.get("baselines"):
+            continue
+        any_rows = True
+        e = {"MAML": r["maml_rmse_deg"], "standalone": r["standalone_rmse_deg"],
+             **({"MAML, kinematics only": r["maml_kinematics_rmse_deg"]} if "maml_kinematics" in r else {}),
+             **{n: b["rmse_deg"] for n, b in r["baselines"].items()}}
+        best = min(e, key=lambda n: np.mean(e[n]))
+        tp = "–" if r.get("kin_t") is None else f"{r['kin_t']:.2f} ({r['kin_p']:.3g})"
+        rows.append(f"| {sc} | " + " | ".join(_ms(e[n]) if n in e else "–" for n in names) + f" | {best} | {tp} |")
+    if not any_rows:
+        return ""
+    return ("\nJoint-angle RMSE (deg, mean ± SD over seeds) of the learners and the encoder extrapolations on the "
+            "same query windows:\n\n" + "\n".join(rows) + "\n")
+
+
 def write_outputs(out: pathlib.Path, results: dict, seeds: int) -> None:
     import matplotlib
 
@@ -128,6 +208,7 @@ def write_outputs(out: pathlib.Path, results: dict, seeds: int) -> None:
                     f"{r['maml_failures']} / {r['standalone_failures']} |")
     text = (f"Final test query MSE (z-scored joint angles², mean ± SD over {seeds} seeds, each its own split and "
             f"initialisation); a loss above {FAILURE_LOSS} counts as a failure.\n\n" + "\n".join(rows) + "\n")
+    text += baseline_table(results)
     atomic_write(out / "table.md", text.encode())
     atomic_write(out / "results.json", (json.dumps(results) + "\n").encode())
 
@@ -188,7 +269,8 @@ def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool
     if todo:
         ds = dataset or myo_cache.dataset(myo.small_config() if small else myo.default_config(), key, log=log)
     for sc in todo:
-        bar = bar_factory(sc, 2 * mc.epochs) if bar_factory else None
+        n_learners = 3 if kinematic_channels(ds.tasks) else 2
+        bar = bar_factory(sc, n_learners * mc.epochs) if bar_factory else None
         progress = (lambda e, n, r, bar=bar: bar.update(e, r)) if bar else None
         try:
             results[sc] = run_scenario(ds, sc, decoder, mc, seeds, key, progress, out / "checkpoints", description,
@@ -199,7 +281,9 @@ def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool
         done_dir.mkdir(exist_ok=True)
         atomic_write(done_dir / f"{sc}.json",
                      (json.dumps({"description": description, "results": results[sc]}) + "\n").encode())
-        log(f"{sc}: MAML {_ms(results[sc]['maml'])}, standalone {_ms(results[sc]['standalone'])}")
+        log(f"{sc}: MAML {_ms(results[sc]['maml'])}, standalone {_ms(results[sc]['standalone'])}"
+            + (f", MAML kinematics only {_ms(results[sc]['maml_kinematics'])}" if "maml_kinematics" in results[sc]
+               else ""))
     results = {sc: results[sc] for sc in scenarios}
     write_outputs(out, results, seeds)
     log((out / "table.md").read_text())

@@ -81,9 +81,11 @@ def make_baseline_evaluator(ts, pools, norm, key, channels, offsets, *, k_shot: 
 
 def tune_fit(ts, train_tasks, train_shots, norm, key, channels, offsets, kind: str, *, windows_per_shot: int = 8,
              candidates=FIT_SAMPLES) -> int:
-    """The fit length (from `candidates`) with the lowest z-scored MSE on windows of the training tasks."""
+    """The fit length (from `candidates` no longer than the window) with the lowest z-scored MSE on windows of the
+    training tasks."""
     if kind == "hold":
         return 1
+    candidates = [c for c in candidates if c <= ts.window] or [ts.window]  # a fit cannot reach before the window
     ep = ts.sample_episode(key, jnp.asarray(train_tasks), len(train_tasks), 1, windows_per_shot,
                            jnp.asarray(train_shots))
     x = jnp.concatenate([ep.support_x, ep.query_x], 1)

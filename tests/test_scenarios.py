@@ -10,9 +10,16 @@ from tasks.taskset import from_streams
 
 
 def tiny_dataset():
+    """21 channels whose last three (the 'encoders') are the targets, like the simulated dataset's."""
     rng = np.random.default_rng(0)
-    streams = [[(rng.normal(size=(60, 4)).astype(np.float32), rng.normal(size=(60, 3)).astype(np.float32))
-                for _ in range(5)] for _ in range(112)]
+    streams = []
+    for _ in range(112):
+        task = []
+        for _ in range(5):
+            x = rng.normal(size=(60, 21)).astype(np.float32)
+            x[:, 18:] = np.cumsum(x[:, 18:], 0) * 0.1
+            task.append((x, x[:, 18:].copy()))
+        streams.append(task)
     ts = from_streams(streams, window=12, horizon=4, target_stride=2)
     user, movement = np.repeat(np.arange(8), 14), np.tile(np.arange(14), 8)
     return myo.MyoDataset(ts, user, movement, movement >= 7, users=[])
@@ -25,7 +32,7 @@ class _Kill(Exception):
 def _bar(seen, kill_at=None):
     class Bar:
         def __init__(self, name, total):
-            assert total == 8, "both learners' epochs"
+            assert total == 12, "the three learners' epochs"
 
         def update(self, epoch, record):
             if epoch == kill_at:
@@ -56,8 +63,8 @@ def test_killed_run_resumes_to_the_uninterrupted_result_and_finished_scenarios_a
     assert seen == [1, 2] and not (tmp_path / "killed" / "scenarios").exists()
     seen.clear()
     resumed = scenarios.run(tmp_path / "killed", **kw, bar_factory=_bar(seen))
-    assert seen == [3, 4, 5, 6, 7, 8], "MAML resumes after its checkpoint, then the standalone model trains"
-    for k in ("maml", "standalone", "pooled_finetuned"):
+    assert seen == list(range(3, 13)), "MAML resumes after its checkpoint, then the other learners train"
+    for k in ("maml", "standalone", "pooled_finetuned", "maml_kinematics"):
         np.testing.assert_allclose(resumed["new_users"][k], full["new_users"][k], rtol=1e-5)
 
     def no_training(*a, **k):
@@ -83,6 +90,10 @@ def test_all_four_scenarios_run_end_to_end(tmp_path, movement_split):
     for res in r.values():
         assert len(res["maml"]) == 2 and np.all(np.isfinite(res["maml"] + res["standalone"]))
     assert (tmp_path / "fig5.png").exists() and "new_repetitions" in (tmp_path / "table.md").read_text()
+    for res in r.values():  # the twin and the extrapolations beside the learners, on every scenario
+        assert len(res["maml_kinematics"]) == 2 and set(res["baselines"]) == {
+            "hold last encoder reading", "constant velocity", "constant acceleration"}
+    assert "MAML, kinematics only (deg)" in (tmp_path / "table.md").read_text()
 
 
 def test_new_repetitions_tests_on_time_halves_of_the_held_out_repetition():
