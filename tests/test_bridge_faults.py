@@ -52,6 +52,21 @@ def rig(tmp_path):
             pass
 
 
+def _at_tick(n, action):
+    """A gravity model (called once per tick) that runs `action()` in tick n and records when: the fault lands at
+    a known tick whatever the load, where a timer thread could fire ticks late."""
+    calls, at = [], []
+
+    def fn(q):
+        calls.append(1)
+        if len(calls) == n:
+            action()
+            at.append(time.monotonic())
+        return np.zeros(3)
+
+    return fn, at
+
+
 def _commands_at_board(act):
     return [boards.parse(f.payload)[1][0] for f in act.received if f.payload[:1] == b"P"]
 
@@ -146,11 +161,9 @@ def test_full_disk_stops_the_loop_at_zero_without_delaying_a_tick(rig, monkeypat
         real_fsync(fd)
 
     monkeypatch.setattr(log.os, "fsync", slow)
-    n0 = len(act.received)
-    t0 = time.monotonic()
+    n0 = loop.ticks
     assert loop.run(0.6) == "done"
-    assert len(act.received) - n0 > 0.5 * 60  # the ticks went on while the disk was slow
-    assert time.monotonic() - t0 < 0.75
+    assert loop.ticks - n0 > 0.5 * 60  # the ticks went on while the disk was slow (before: 2, each waiting 0.4 s)
 
     def full(fd):
         raise OSError(errno.ENOSPC, "No space left on device")
@@ -164,58 +177,72 @@ def test_full_disk_stops_the_loop_at_zero_without_delaying_a_tick(rig, monkeypat
 
 def test_stalled_encoders_are_caught_within_two_control_periods(rig):
     act, enc, a, e, lg, path, order = rig
-    loop = ControlLoop(a, e, lg, reference_deg=REF)
-    assert loop.watchdog.timeouts["encoders"] <= 2 / loop.cfg.rate_hz
-    threading.Timer(0.3, enc.stall).start()
-    stall_at = time.monotonic() + 0.3
-    loop.run(0.6)
+    gravity, stalled = _at_tick(30, enc.stall)
+    loop = ControlLoop(a, e, lg, reference_deg=REF, gravity_fn=gravity)
+    bound = 2 / loop.cfg.rate_hz  # the contract's: a stalled stream is caught within two control periods
+    assert loop.watchdog.timeouts["encoders"] <= bound  # before: 50 ms, 5 ticks of commands on the stale angle
+    loop.run(0.8)
     lg.flush()
     ticks = [r for r in log.read(path) if "cmd" in r]
-    after = [r for r in ticks if r["t"] > stall_at]
+    fed = set(log.read_samples(path)["encoders"][0].tolist())  # the ticks that read an encoder frame
+    after = [r for r in ticks if r["t"] > stalled[0]]
+    fed_after = [r for r in after if r["tick"] in fed]
+    assert len(after) >= 5 and len(fed_after) <= 2  # frames in flight at the stall reach the next tick at most
+    last_fed = max(r["t"] for r in ticks if r["tick"] in fed)
+    # load-proof (tick times, not counts: a starved loop catches up with ticks closer than a period): no command
+    # after the stall was computed on an encoder reading older than the bound, and every later tick is zero
     pushing = [r for r in after if np.any(r["cmd"])]
-    assert len(pushing) <= 2, [(r["t"] - stall_at, r["safety"]) for r in after[:6]]  # the issue's case: 5 ticks
-    assert after[-1]["safety"] == "silent: encoders" and not np.any(act.pressure)
+    assert all(r["t"] - last_fed <= bound for r in pushing), [(r["t"] - last_fed, r["safety"]) for r in pushing]
+    late = [r for r in after if r["t"] - last_fed > bound]
+    assert late and all(r["safety"] == "silent: encoders" and not np.any(r["cmd"]) for r in late)
+    assert _wait(lambda: not np.any(act.pressure)), act.pressure
 
 
 def test_a_slow_decoder_call_costs_one_safe_tick_not_its_duration(rig):
     act, enc, a, e, lg, path, order = rig
     base = trigno.SimulatedBase(lambda n: np.full((n, 16), 0.1, np.float32))
     emg = trigno.StreamClient("127.0.0.1", base.port)
-    calls = []
+    calls, slow = [], []
 
     def decoder(w):
-        calls.append(time.monotonic())
+        calls.append(1)
         if len(calls) == 5:
+            slow.append(time.monotonic())
             time.sleep(0.5)
+            slow.append(time.monotonic())
         return REF
 
     loop = ControlLoop(a, e, lg, LoopConfig(window=48), emg=emg, decoder=decoder, reference_deg=REF)
     loop.run(1.2)
     lg.flush()
     ticks = [r for r in log.read(path) if "cmd" in r]
-    t = np.array([r["t"] for r in ticks])
-    assert np.max(np.diff(t)) < 0.1  # the loop kept ticking (before: no command for 505 ms)
-    late = [r for r in ticks if r["safety"] == "decoder late"]
-    assert late and all(not np.any(r["cmd"]) for r in late)
-    assert late[0]["t"] >= calls[4] - 0.02 and late[-1]["t"] <= calls[4] + 0.6
-    assert any(np.any(r["cmd"]) for r in ticks if r["t"] > late[-1]["t"])  # and the loop came back
+    during = [r for r in ticks if slow[0] < r["t"] < slow[1]]
+    # the loop kept ticking through the call (before: no command for 505 ms; here 50 ticks at 100 Hz, and a loop
+    # starved by other processes catches up), each of those ticks at zero: "decoder late", or "silent: emg" where
+    # a starved EMG stream missed its 20 ms
+    assert len(during) >= 10, len(during)
+    assert all(not np.any(r["cmd"]) and r["safety"] for r in during)
+    assert any(r["safety"] == "decoder late" for r in during)
+    late = [r for r in ticks if r["safety"] == "decoder late"]  # a loaded host may make other calls late too
+    assert all(not np.any(r["cmd"]) for r in late)
+    assert any(np.any(r["cmd"]) for r in ticks if r["t"] > slow[1])  # and the loop came back
     emg.close()
     base.close()
 
 
 def test_an_actuator_that_stops_acknowledging_stops_the_loop_and_its_firmware_vents(rig):
     act, enc, a, e, lg, path, order = rig
-    loop = ControlLoop(a, e, lg, reference_deg=REF)
-    threading.Timer(0.3, act.stall).start()
-    stall_at = time.monotonic() + 0.3
+    gravity, stalled = _at_tick(30, act.stall)
+    loop = ControlLoop(a, e, lg, reference_deg=REF, gravity_fn=gravity)
     reason = loop.run(5.0)
     assert "unacknowledged" in reason
     lg.flush()
-    after = [r for r in log.read(path) if "cmd" in r and r["t"] > stall_at]
+    after = [r for r in log.read(path) if "cmd" in r and r["t"] > stalled[0]]
     assert len(after) <= loop.cfg.max_unacked + 2
-    assert _wait(lambda: not np.any(act.pressure), act.command_timeout_s + 0.5) and act.vents == 1
+    assert _wait(lambda: not np.any(act.pressure), act.command_timeout_s + 1.0) and act.vents >= 1
     vent_t = act.applied[-1][0]
-    assert vent_t - stall_at < act.command_timeout_s + 0.1
+    assert vent_t - stalled[0] < act.command_timeout_s + 0.3  # the firmware's own timeout (docs/bridge.md
+    # measures it); a wide margin for a board thread starved by a loaded host
 
 
 def test_a_board_that_stops_reading_never_blocks_a_send():

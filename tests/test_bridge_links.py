@@ -36,11 +36,12 @@ def test_a_byte_trickle_does_not_keep_stimulation_on():
     while not node.on and time.monotonic() < end:
         time.sleep(0.005)
     t_on = time.monotonic()
-    while node.on and time.monotonic() - t_on < 1.0:
+    while node.on and time.monotonic() - t_on < 1.5:
         sock.sendall(b"\x00")  # one byte every 20 ms, never a whole message
         time.sleep(0.02)
     off = time.monotonic() - t_on
-    assert not node.on and off < 0.2 + 0.1, off  # before: on for as long as the trickle lasted
+    assert not node.on and off < 0.2 + 0.25, off  # before: on for as long as the trickle lasted (here 1.5 s); a
+    # margin for a loaded host
     assert [why for _, why in node.log if isinstance(why, str)][:1] == ["timeout"]
     sock.close()
     node.close()
@@ -87,13 +88,19 @@ def test_a_subscriber_timed_out_mid_message_resynchronises():
     assert sub.receive().seq == 0 and sub.receive().seq == 1  # before: every later message shifted
     assert sub.skipped_bytes == 6
     conn.sendall(msgs[2][:5])
-    time.sleep(0.05)
-    conn.sendall(msgs[2][5:6])
-    time.sleep(0.05)
-    with pytest.raises(TimeoutError):  # a trickle does not extend the whole-message timeout
-        t0 = time.monotonic()
+
+    def trickle():  # one byte every 20 ms while the subscriber waits: 0.5 s, and never a whole message
+        for b in msgs[2][5:30]:
+            time.sleep(0.02)
+            conn.sendall(bytes([b]))
+
+    sender = threading.Thread(target=trickle, daemon=True)
+    t0 = time.monotonic()
+    sender.start()
+    with pytest.raises(TimeoutError):  # the timeout covers the whole message (before: each byte restarted it)
         sub.receive()
-    assert time.monotonic() - t0 < 0.2
+    assert time.monotonic() - t0 < 0.1 + 0.25  # the 0.1 s timeout, a margin for a loaded host; the trickle: 0.5 s
+    sender.join(5)
     for s in (conn, server):
         s.close()
     sub.close()

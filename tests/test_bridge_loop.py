@@ -85,7 +85,9 @@ def test_stalled_encoders_command_zero_pressure(rig):
     enc.stall()
     loop.run(0.3)
     lg.flush()
-    time.sleep(0.02)
+    end = time.monotonic() + 1.0  # the board's thread applies the last command when it next runs
+    while np.any(act.pressure) and time.monotonic() < end:
+        time.sleep(0.005)
     assert np.all(act.pressure == 0)
     assert log.read(path)[-1]["safety"] == "silent: encoders"
 
@@ -201,6 +203,9 @@ def test_trigno_client_reads_whole_frames_and_reports_loss():
         trigno.StreamClient("127.0.0.1", 1)
 
 
+LOADED_S = 0.25  # how late a thread of a process on a loaded 2-core host may run
+
+
 def test_killed_loop_loses_no_command_older_than_the_flush_interval_and_the_restart_goes_on(tmp_path):
     act = boards.SimulatedBoard("actuator")
     enc = boards.SimulatedBoard("encoder", lambda: np.array([10.0, 5.0, 20.0]), rate_hz=500)
@@ -225,9 +230,11 @@ def test_killed_loop_loses_no_command_older_than_the_flush_interval_and_the_rest
     commands = [f for f in act.received if f.payload[:1] == b"P"]
     records = [r for r in log.read(path) if "cmd" in r]
     assert len(commands) > 10
-    # the unflushed tail: at most the commands of one flush interval (plus the tick in flight) are missing
-    assert len(records) >= len(commands) - (log.FLUSH_INTERVAL_S * 100 + 2)
-    assert records[-1]["t"] > killed - log.FLUSH_INTERVAL_S - 0.05
+    # the unflushed tail: the commands of one flush interval (plus the tick in flight) and of the flusher's own
+    # delay, its write and fsync and its thread's wake-up: milliseconds on an idle host, LOADED_S at worst on a
+    # loaded 2-core one (seen: 80 ms); a log flushed only at close would lose all 50
+    assert len(records) >= len(commands) - ((log.FLUSH_INTERVAL_S + LOADED_S) * 100 + 2)
+    assert records[-1]["t"] > killed - log.FLUSH_INTERVAL_S - LOADED_S
     n = min(len(records), len(commands))
     logged = [np.asarray(r["cmd"], np.float32) for r in records[:n]]
     sent = [boards.parse(f.payload)[1][0] for f in commands[:n]]

@@ -3,12 +3,13 @@ pipeline, the session's plan and support set, and the whole experiment through t
 
 import json
 import time
+from types import SimpleNamespace
 
 import jax
 import numpy as np
 import pytest
 
-from bridge import log
+from bridge import boards, log
 from exolab import bridge_personalize as BP
 from tasks import myo, myo_online
 from tasks import signals as S
@@ -105,6 +106,40 @@ def test_support_set_pairs_each_window_with_the_angles_read_after_it():
     np.testing.assert_allclose(y[..., 2], np.deg2rad(30.0), atol=1e-6)
     with pytest.raises(ValueError, match="fewer than support_windows=500"):
         BP.support_set(windows, ticks, 500, 100, 20)
+
+
+class _FailingLoop:
+    """A loop whose tick `n` raises `error` without stopping itself, as a fault outside `ControlLoop.step` would
+    (in the session's own code between ticks, Ctrl-C in its sleep)."""
+
+    def __init__(self, n, error):
+        self.n, self.error, self.ticks, self.stopped = n, error, 0, []
+
+    def step(self):
+        self.ticks += 1
+        if self.ticks == self.n:
+            raise self.error
+        return {}
+
+    def stop_on(self, error):
+        self.stopped.append(error)
+        return f"stopped: {type(error).__name__}: {error}"
+
+
+@pytest.mark.parametrize("error", [RuntimeError("XLA: RESOURCE_EXHAUSTED"), KeyboardInterrupt(),
+                                   boards.LinkLost("unplugged")])
+def test_any_fault_in_the_session_loop_makes_the_loop_stop_safely(error):
+    """Issue 39: the session caught only LinkLost / StreamLost, so another fault skipped the safe stop."""
+    loop = _FailingLoop(5, error)
+    job = SimpleNamespace(rate_hz=100.0, oracle=False, rest_s=1.0)
+    later = SimpleNamespace(t0=100.0, t1=200.0, phase="pre", task="track", index=0)  # never reached
+    args = (job, loop, SimpleNamespace(record=None), None, None, [later], 1e9, 2.0, time.monotonic(), {})
+    if isinstance(error, boards.LinkLost):  # a lost device: the session ends with the reason
+        assert BP._session(*args)[2].startswith("stopped: LinkLost")
+    else:  # anything else is re-raised after the safe stop
+        with pytest.raises(type(error)):
+            BP._session(*args)
+    assert loop.stopped == [error] and loop.ticks == 5
 
 
 def _untrained_meta_model(user):

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import pathlib
+from types import SimpleNamespace
 
 import jax
 import numpy as np
@@ -60,7 +61,8 @@ def test_a_tuple_in_a_run_description_resumes_finished_scenarios(tmp_path, monke
     runs = []
     monkeypatch.setattr(scenarios, "run_scenario", lambda *a, **k: runs.append(1) or RESULT)
     monkeypatch.setattr(scenarios, "write_outputs", lambda *a, **k: (tmp_path / "table.md").write_text("t\n"))
-    monkeypatch.setattr(scenarios.myo_cache, "dataset", lambda *a, **k: None)
+    monkeypatch.setattr(scenarios.myo_cache, "dataset", lambda *a, **k: SimpleNamespace(tasks=None))
+    monkeypatch.setattr(scenarios, "kinematic_channels", lambda ts: None)  # no simulated data to look at
     kw = dict(decoder="bilstm", mc=_ConfigWithTuple(epochs=2, eval_every=1), seeds=1, small=True,
               scenarios=["new_users"], log=lambda s: None)
     scenarios.run(tmp_path, **kw)
