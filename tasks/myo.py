@@ -1,8 +1,9 @@
 """The 112-task myoelectric dataset simulated on exo3: 8 users × 14 movements × 5 repetitions.
 
 Per repetition: the user's arm (Winter segments for their height and mass,
-0 or 1 kg in the hand) performs a minimum-jerk reach and return at the user's
-own pace and joint order, assisted by exo3's PD + gravity compensation at
+0 or 1 kg in the hand) performs `cycles` minimum-jerk reaches and returns at
+the user's own pace and joint order, each cycle with its own amplitude, pace
+and pause (so a movement's onset is not predictable from the clock), assisted by exo3's PD + gravity compensation at
 `assistance` strength; the wearer's muscles supply the rest (a human PD +
 gravity feed-forward, applied as joint torque in MJX). The recorded human
 torque — by construction the arm's inverse dynamics minus the exoskeleton's
@@ -53,6 +54,7 @@ MOMENT_ARMS = np.array([
     [-0.030, 0.005, 0.000],   # deltoideus posterior
     [0.000, 0.020, 0.000],    # trapezius descendens
 ]).T  # (3, 9)
+ENCODER_CHANNELS = (18, 19, 20)  # the fused input's joint-angle columns (after 9 EMG and 9 gyro channels)
 JOINT_SETS = ((2,), (0,), (1,), (0, 1), (0, 2), (1, 2), (0, 1, 2))  # E, SF, SA, the three pairs, all three
 MOVEMENTS = tuple(
     ("+".join(exo3.JOINTS[j] for j in js) + (" 1kg" if load else ""), js, load)
@@ -68,8 +70,11 @@ class MyoConfig:
     n_reps: int = 5
     n_sessions: int = 4
     move_s: tuple[float, float] = (0.9, 1.6)  # range of users' movement duration (pace)
-    rest_s: float = 0.4
+    rest_s: float = 0.4  # at rest before the first and after the last cycle of a repetition
     hold_s: float = 0.4
+    cycles: int = 3  # reach-and-return cycles per repetition (≈13 s; study_config's 5: ≈21 s, the study's shot)
+    pause_s: tuple[float, float] = (0.5, 2.0)  # rest between cycles, drawn per cycle
+    cycle_scale: tuple[float, float] = (0.8, 1.05)  # each cycle's amplitude, a fraction of the user's reach
     assistance: float = 0.5  # fraction of the PD + gravity law the exoskeleton supplies
     max_shift_mm: float = 10.0
     emd_s: tuple[float, float] = (0.04, 0.09)  # electromechanical delay range
@@ -80,12 +85,15 @@ class MyoConfig:
     envelope_hz: float = 5.0  # the study's EMG envelope low-pass (causal, 4th order: ~85 ms delay)
     envelope_order: int = 4
     window: int = 481  # 250 ms at 1925.125 Hz
-    horizon_ms: float = 52.0  # time from a window's last sample to its last target (the study's T = 5 × 20)
+    horizon_ms: float = 80.0  # time from a window's last sample to its last target (exolab horizon's rule; the
+    # study's T = 5 samples 20 apart is 52 ms)
     n_targets: int = 5  # targets evenly spaced over the horizon, the last at horizon_ms
 
     def __post_init__(self):
         if not self.horizon_ms > 0 or self.n_targets < 1:
             raise ValueError(f"horizon_ms must be > 0 and n_targets >= 1, got {self.horizon_ms}, {self.n_targets}")
+        if self.cycles < 1:
+            raise ValueError(f"cycles must be >= 1, got {self.cycles}")
         if self.target_stride < 1:
             raise ValueError(f"horizon_ms={self.horizon_ms} is shorter than {self.n_targets} EMG samples")
 
@@ -113,13 +121,18 @@ def encoder_reading(q: np.ndarray, cpr: int) -> np.ndarray:
 
 
 def default_config() -> MyoConfig:
-    """The study's full scale."""
+    """The study's 8 users × 14 movements × 5 repetitions, three cycles per repetition (the main job's data)."""
     return MyoConfig()
 
 
+def study_config() -> MyoConfig:
+    """The study's shot length: five cycles, ≈21 s per repetition (`exolab personalize --full`)."""
+    return MyoConfig(cycles=5)
+
+
 def small_config() -> MyoConfig:
-    """Same 8 × 14 × 5 structure with quicker movements, for tests and CI."""
-    return MyoConfig(move_s=(0.5, 0.8), rest_s=0.2, hold_s=0.2)
+    """Same 8 × 14 × 5 structure with quicker movements and two cycles per repetition, for tests and CI."""
+    return MyoConfig(move_s=(0.5, 0.8), rest_s=0.2, hold_s=0.2, cycles=2, pause_s=(0.2, 0.6))
 
 
 @dataclasses.dataclass
@@ -187,15 +200,15 @@ def _rollouts(robot, axes_leaves, axes_treedef, n_steps):
 
     def one(m, p):
         s = robot.reset_with(m, jax.random.PRNGKey(0))
-        t_move = p["pace"]
 
-        def ref(t):
-            up = t - c.ctrl_dt - p["rest"] - p["lag"] * t_move
-            down = up - t_move - p["hold"]
-            s_up = jnp.clip(up / t_move, 0, 1)
-            s_dn = jnp.clip(down / t_move, 0, 1)
+        def ref(t):  # the sum of the repetition's cycles (C,): reach, hold, return, each at its own pace
+            pace = p["pace"][:, None]  # (C, 1)
+            up = t - c.ctrl_dt - p["onset"][:, None] - p["lag"][None] * pace  # (C, 3)
+            down = up - pace - p["hold"]
+            s_up = jnp.clip(up / pace, 0, 1)
+            s_dn = jnp.clip(down / pace, 0, 1)
             mj = lambda x: 10 * x**3 - 15 * x**4 + 6 * x**5  # noqa: E731
-            return p["q0"] + p["goal"] * (mj(s_up) - mj(s_dn))
+            return p["q0"] + p["goal"] * jnp.sum(p["scale"][:, None] * (mj(s_up) - mj(s_dn)), axis=0)
 
         def body(s, t):
             q_ref = ref(t)
@@ -281,18 +294,22 @@ def make_dataset(config: MyoConfig | None = None, key=None, keep_raw: bool = Fal
     robot = _robot()
     entries = list(itertools.product(range(cfg.n_users), range(len(MOVEMENTS)), range(cfg.n_reps)))
     rng = np.random.default_rng(users[0]["seed"] + 1)
-    dur = [traits[u]["pace"] * rng.uniform(0.9, 1.1) for u, _, _ in entries]
+    B, C = len(entries), cfg.cycles
+    pace = np.array([traits[u]["pace"] for u, _, _ in entries])[:, None] * rng.uniform(0.9, 1.1, (B, C))
+    scale = rng.uniform(*cfg.cycle_scale, (B, C))
+    pause = rng.uniform(*cfg.pause_s, (B, C))
     moving = np.stack([np.isin(np.arange(3), MOVEMENTS[mv][1]) for _, mv, _ in entries])  # (B, 3)
     lags = np.stack([traits[u]["joint_lag"] for u, _, _ in entries]) * moving
     goal = np.stack([np.deg2rad(traits[u]["amplitude"]) for u, _, _ in entries]) * moving
-    # the longest repetition: rests, hold, up and down, and a joint lag of at most 0.35 movement times
-    n_steps = int(np.ceil((2 * cfg.rest_s + cfg.hold_s + 2.35 * max(dur) + 0.1) / robot.dt))
-    q0 = np.tile(np.deg2rad(robot.config.init_qpos_deg), (len(entries), 1))
+    cycle_s = (2 + lags.max(1, keepdims=True)) * pace + cfg.hold_s  # reach, hold and return of each cycle
+    onset = cfg.rest_s + np.concatenate([np.zeros((B, 1)), np.cumsum(cycle_s + pause, 1)[:, :-1]], 1)
+    length_s = onset[:, -1] + cycle_s[:, -1] + cfg.rest_s  # (B,): each repetition ends at rest
+    n_steps = int(np.ceil((length_s.max() + 0.1) / robot.dt))
+    q0 = np.tile(np.deg2rad(robot.config.init_qpos_deg), (B, 1))
     params = {
-        "pace": np.array(dur, np.float32), "lag": np.array(lags, np.float32), "goal": goal.astype(np.float32),
-        "q0": q0.astype(np.float32), "rest": np.full(len(entries), cfg.rest_s, np.float32),
-        "hold": np.full(len(entries), cfg.hold_s, np.float32),
-        "assist": np.full(len(entries), cfg.assistance, np.float32),
+        "pace": pace.astype(np.float32), "onset": onset.astype(np.float32), "scale": scale.astype(np.float32),
+        "lag": np.array(lags, np.float32), "goal": goal.astype(np.float32), "q0": q0.astype(np.float32),
+        "hold": np.full(B, cfg.hold_s, np.float32), "assist": np.full(B, cfg.assistance, np.float32),
     }
     model, in_axes = exo3.users(
         robot, [users[u]["height_cm"] for u, _, _ in entries], [users[u]["mass_kg"] for u, _, _ in entries],
@@ -311,8 +328,7 @@ def make_dataset(config: MyoConfig | None = None, key=None, keep_raw: bool = Fal
         session = int(tr["session_of_movement"][mv])
         order = np.flatnonzero(tr["session_of_movement"] == session).tolist().index(mv)
         fatigue = (order * cfg.n_reps + r + 1) / (np.sum(tr["session_of_movement"] == session) * cfg.n_reps)
-        length_s = 2 * cfg.rest_s + cfg.hold_s + 2 * dur[i] + np.max(lags[i]) * dur[i]
-        n500 = min(int(length_s / robot.dt), n_steps)
+        n500 = min(int(length_s[i] / robot.dt), n_steps)
         n_emg = int(n500 * robot.dt * S.EMG_HZ)
         rep_rng = np.random.default_rng(users[u]["seed"] * 7919 + mv * 101 + r)
         emg = _emg(rep_rng, tau[i, :n500], 1 / robot.dt, n_emg, tr, fatigue, session, cfg)

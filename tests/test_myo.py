@@ -45,21 +45,21 @@ def test_only_the_moving_joints_move(ds):
 
 def test_emg_onset_precedes_motion_by_each_users_electromechanical_delay(ds):
     """Onsets measured offline as an analyst would (a zero-phase envelope: this is a property of the data, not
-    of the causal pipeline the decoders see)."""
+    of the causal pipeline the decoders see), after the first 0.15 s in which the arm settles in the exoskeleton.
+    Motion onset is a 2° excursion, which comes after the movement starts: the EMG leads it by more than the
+    electromechanical delay, by at least that delay for every user."""
     sos = scipy.signal.butter(4, 10.0, fs=S.EMG_HZ, output="sos")
-    leads, emds = [], []
     for user in range(8):
         r = ds.raw[user * 14][0]  # elbow flexion, unloaded
         env = scipy.signal.sosfiltfilt(sos, np.abs(r["emg"][:, 0]))  # biceps
         t_env = np.arange(len(env)) / S.EMG_HZ
-        base, peak = np.median(env[: int(0.1 * S.EMG_HZ)]), env.max()
-        emg_on = t_env[np.argmax(env > base + 0.2 * (peak - base))]
         q = r["encoders"][:, 2]
         move_on = np.argmax(np.abs(q - q[0]) > np.deg2rad(2.0)) / S.ENCODER_HZ
-        leads.append(move_on - emg_on)
-        emds.append(myo.user_traits(ds.users[user], myo.small_config())["emd"])
-    assert np.all(np.array(leads) > 0.02), leads
-    assert np.corrcoef(leads, emds)[0, 1] > 0.5, (leads, emds)
+        seg = (t_env > 0.15) & (t_env < move_on + 0.3)  # the first cycle's onset
+        base = np.median(env[(t_env > 0.15) & (t_env < 0.25)])
+        emg_on = t_env[seg][np.argmax(env[seg] > base + 0.2 * (env[seg].max() - base))]
+        emd = myo.user_traits(ds.users[user], myo.small_config())["emd"]
+        assert emd - 0.01 < move_on - emg_on < emd + 0.15, (user, move_on - emg_on, emd)
 
 
 def test_fatigue_grows_within_each_session_and_sessions_cover_all_movements(ds):
