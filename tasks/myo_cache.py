@@ -2,7 +2,8 @@
 the dataset in seconds instead of simulating it again (tracing and compiling the MJX rollouts is most of the
 ~40 s `tasks.myo.make_dataset` takes at either scale).
 
-An entry is named by a hash of everything the data depends on: the `MyoConfig`, the PRNG key, the source and
+An entry is named by a hash of everything the data depends on: the `MyoConfig` (but its horizon, which only
+says how windows are cut and is applied on load), the PRNG key, the source and
 model files of `tasks` and `mjx_models`, and the numpy / scipy / jax / mujoco versions; editing the simulator
 therefore never serves stale data. Entries are written atomically (a temporary file, then `os.replace`), a
 corrupt or unreadable entry is simulated again, and only the `KEEP` most recently used entries are kept.
@@ -46,7 +47,8 @@ def default_dir() -> pathlib.Path | None:
 def entry_name(config: myo.MyoConfig, key) -> str:
     """`myo-<hash>.npys` for this configuration and key under the current code and package versions."""
     h = hashlib.sha256()
-    h.update(json.dumps(dataclasses.asdict(config), sort_keys=True, default=str).encode())
+    fields = {k: v for k, v in dataclasses.asdict(config).items() if k not in _WINDOWING}
+    h.update(json.dumps(fields, sort_keys=True, default=str).encode())
     h.update(np.asarray(jax.random.key_data(key)).tobytes())
     for pkg in ("tasks", "mjx_models"):
         for f in sorted((_ROOT / pkg).rglob("*")):
@@ -61,6 +63,7 @@ def entry_name(config: myo.MyoConfig, key) -> str:
     return f"myo-{h.hexdigest()[:20]}.npys"
 
 
+_WINDOWING = ("horizon_ms", "n_targets")  # how windows are cut, not what is simulated: applied on load
 _FIELDS = ("signals", "targets", "lengths", "user", "movement", "loaded")
 
 
@@ -134,7 +137,7 @@ def dataset(config: myo.MyoConfig | None = None, key=None, progress=None,
             os.utime(path)
             if log:
                 log(f"dataset: loaded from the cache {path} (EXOLAB_CACHE_DIR=off to simulate it again)")
-            return ds
+            return _windowed(ds, config)
         except (OSError, ValueError, KeyError, EOFError) as e:  # a truncated or foreign file: simulate again
             if log:
                 log(f"dataset: cache entry {path} unreadable ({e}); simulating again")
@@ -147,4 +150,10 @@ def dataset(config: myo.MyoConfig | None = None, key=None, progress=None,
     except OSError as e:  # a full disk or read-only home must not stop the job
         if log:
             log(f"dataset: simulated; could not cache it in {path} ({e})")
+    return _windowed(ds, config)
+
+
+def _windowed(ds: myo.MyoDataset, config: myo.MyoConfig) -> myo.MyoDataset:
+    """The dataset with the configuration's horizon (the one part of the configuration not in the entry's name)."""
+    ds.tasks = ds.tasks.replace(horizon=config.horizon, target_stride=config.target_stride)
     return ds

@@ -107,3 +107,15 @@ def test_only_the_most_recently_used_entries_are_kept(tmp_path, simulator):
     assert len(list(tmp_path.glob("myo-*.npys"))) == myo_cache.KEEP
     assert (tmp_path / myo_cache.entry_name(cfg, jax.random.PRNGKey(myo_cache.KEEP + 1))).is_file()
     assert not (tmp_path / myo_cache.entry_name(cfg, jax.random.PRNGKey(0))).exists()
+
+
+def test_the_horizon_is_applied_on_load_and_names_no_other_entry(tmp_path, simulator):
+    import dataclasses
+
+    cfg, key = myo.small_config(), jax.random.PRNGKey(0)
+    longer = dataclasses.replace(cfg, horizon_ms=200.0)
+    assert myo_cache.entry_name(cfg, key) == myo_cache.entry_name(longer, key)
+    a = myo_cache.dataset(cfg, key, cache_dir=tmp_path)
+    b = myo_cache.dataset(longer, key, cache_dir=tmp_path)
+    assert len(simulator) == 1 and (a.tasks.horizon, b.tasks.horizon) == (cfg.horizon, longer.horizon)
+    assert b.tasks.target_stride == longer.target_stride

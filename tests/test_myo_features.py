@@ -34,7 +34,8 @@ def test_online_windows_equal_the_offline_windows_ending_at_the_same_sample():
 def test_the_horizon_setting_places_the_last_target_at_the_stated_time():
     cfg = myo.MyoConfig(horizon_ms=200.0)
     assert cfg.horizon == 5 * cfg.target_stride and abs(cfg.horizon / S.EMG_HZ * 1e3 - 200.0) < 3.0
-    assert myo.default_config().horizon == 100 and myo.default_config().target_stride == 20
+    assert myo.default_config().horizon == 155 and myo.default_config().target_stride == 31  # 80.5 ms
+    assert myo.MyoConfig(horizon_ms=52.0).horizon == 100  # the study's reading: 5 targets 20 samples apart
     with pytest.raises(ValueError, match="horizon_ms"):
         myo.MyoConfig(horizon_ms=0.0)
 
