@@ -146,7 +146,7 @@ def cmd_personalize(args: argparse.Namespace) -> int:
     maml = dataclasses.replace(cfg.maml, **overrides)
     cfg = dataclasses.replace(cfg, decoder=decoder, maml=maml,
                               seeds=args.seeds if args.seeds is not None else cfg.seeds, devices=args.devices,
-                              horizon_ms=args.horizon_ms)
+                              horizon_ms=args.horizon_ms, prior=args.prior)
     if cfg.seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {cfg.seeds}")
     if cfg.horizon_ms is not None and not cfg.horizon_ms > 0:
@@ -413,13 +413,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="split the seeds over this many devices (default: 1); --seeds must be a multiple")
     pz.add_argument("--data", default="synthetic", choices=("synthetic", "ninapro"),
                     help="simulated exo3 users (default) or the real NinaPro DB1 files in ../shared/data")
-    pz.add_argument("--full", action="store_true", help="the study's scale: 4000 epochs, 5 seeds")
+    pz.add_argument("--full", action="store_true", help="the study's scale: 4000 epochs, 5 seeds, ≈21 s repetitions")
     pz.add_argument("--decoder", default="attention", help="attention (default), bilstm, cnn_bilstm or ibpa")
     pz.add_argument("--epochs", type=int, help="outer epochs (default 100; 4000 with --full)")
     pz.add_argument("--eval-every", type=int, help="epochs between test evaluations (default 25; 100 --full)")
     pz.add_argument("--seeds", type=int, help="random restarts run as one vmapped program (default 1; 5 --full)")
     pz.add_argument("--horizon-ms", type=float, help="time from the window's end to the last predicted sample "
                     "(default: the dataset's, see docs/s1_personalisation.md)")
+    pz.add_argument("--prior", default="velocity", choices=("none", "hold", "velocity", "acceleration"),
+                    help="the decoders predict the correction to this extrapolation of the encoder channels "
+                    "(default: velocity; none: the angles themselves, as the study's decoder does)")
     pz.set_defaults(fn=cmd_personalize)
     hz = sub.add_parser(
         "horizon",

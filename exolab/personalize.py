@@ -56,7 +56,9 @@ class PersonalizeConfig:
     scratch_lr: float = 1e-3
     horizon_ms: float | None = None  # time to the last predicted sample (synthetic data; None: the dataset's)
     kinematics_only: bool = True  # also train the kinematics-only decoder (the headline comparison)
-    residual: bool = True  # decoders predict the change from the last encoder reading (synthetic data)
+    prior: str = "velocity"  # synthetic data: decoders predict the correction to this encoder extrapolation
+    # ("velocity" or "acceleration", fit tuned on the training tasks), the change from the last reading ("hold"),
+    # or the angles themselves ("none", the study's)
     devices: int = 1  # split the seeds over this many devices (seeds must divide)
 
 
@@ -71,8 +73,8 @@ def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_
     """(un-normalised TaskSet, split dict, metadata dict) for the configured data source; the simulated dataset
     comes from `tasks.myo_cache` when this code simulated it before (`log` hears which)."""
     if cfg.data == "synthetic":
-        ds = myo_cache.dataset(myo.small_config() if cfg.small_data else myo.default_config(), key,
-                               progress=progress, log=log)
+        mcfg = myo.small_config() if cfg.small_data else myo.study_config() if cfg.full else myo.default_config()
+        ds = myo_cache.dataset(mcfg, key, progress=progress, log=log)
         split = myo.scenario_split(ds, scenario, seed=0)
         ts = ds.tasks
         if cfg.horizon_ms is not None:
@@ -132,12 +134,8 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
     norm, pools = seeded(st, S), seeded(split, S)
     horizon = ts.horizon // ts.target_stride
     kin = meta["kinematic_channels"]
-    residual = ()
-    if cfg.residual and kin is not None:
-        if not all(np.allclose(a[kin], b, rtol=1e-4) for a, b in zip(st[0], st[1], strict=True)):
-            raise ValueError("residual decoding needs the encoder channels normalised like the targets")
-        residual = tuple(kin)
-    dec = make_decoder(decoder_name, horizon, ts.targets.shape[-1], residual=residual)
+    residual, prior = decoder_prior(cfg.prior, ts, split, st, kin, jax.random.fold_in(key, 4))
+    dec = make_decoder(decoder_name, horizon, ts.targets.shape[-1], residual=residual, prior=prior)
     example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
     keys = jax.random.split(jax.random.fold_in(key, 1), S)
     params0 = dec.init_seeds(keys, example)
@@ -215,6 +213,25 @@ def _pick(record: dict, which: str) -> dict:
     if f"test/{which}_rmse_deg" in record:
         r["rmse_deg"] = record[f"test/{which}_rmse_deg"]
     return r
+
+
+PRIORS = ("none", "hold", "velocity", "acceleration")
+
+
+def decoder_prior(kind: str, ts, split, st, kin, key) -> tuple[tuple, tuple]:
+    """(residual channels, prior) of `make_decoder` for a PersonalizeConfig.prior: the encoder channels, and the
+    extrapolation with its fit length tuned on the training tasks (as the baselines' are)."""
+    if kind not in PRIORS:
+        raise ValueError(f"prior must be one of {', '.join(PRIORS)}, got {kind!r}")
+    if kind == "none" or kin is None:
+        return (), ()
+    if not all(np.allclose(a[kin], b, rtol=1e-4) for a, b in zip(st[0], st[1], strict=True)):
+        raise ValueError("a decoder prior needs the encoder channels normalised like the targets")
+    if kind == "hold":
+        return tuple(kin), ()
+    offsets = np.arange(1, ts.horizon // ts.target_stride + 1) * ts.target_stride
+    fit = tune_fit(ts, split["train_tasks"], split["train_shots"], st, key, kin, offsets, kind)
+    return tuple(kin), (kind, fit, tuple(offsets.tolist()))
 
 
 BASELINE_NAMES = {"hold": "hold last encoder reading", "velocity": "constant velocity",
@@ -299,7 +316,7 @@ def format_summary(results: dict) -> str:
     best = min(results["final"], key=lambda k: np.mean(results["final"][k]["mse"]))
     seeds = results["config"]["seeds"]
     lines = [f"## Personalisation — {m['source']}; {m['scenario']}", "",
-             f"Targets {m['horizon_ms']:.0f} ms ahead (the last of {m.get('n_targets', 5)}); "
+             f"Targets {m['horizon_ms']:.1f} ms ahead (the last of {m.get('n_targets', 5)}); "
              f"{seeds} seed{'s' if seeds > 1 else ''} (mean ± SD over seeds); "
              f"{len(np.ravel(results['final']['maml']['per_task'][0]))} test tasks.", "", *rows, "",
              f"Lowest test loss: **{best}**. Loss > 2 counts as a failed adaptation (the study's line)."]

@@ -228,3 +228,20 @@ def test_a_residual_decoder_predicts_the_change_from_the_last_reading_of_its_cha
                                atol=1e-6)
     with pytest.raises(ValueError, match="one input channel per output"):
         make_decoder("bilstm", horizon=3, out_dim=2, residual=[0])
+
+
+def test_a_decoder_with_a_velocity_prior_predicts_the_correction_to_the_extrapolation():
+    from learners import kinematic_baselines as KB
+
+    plain = make_decoder("bilstm", horizon=2, out_dim=1)
+    dec = make_decoder(**(plain.describe() | {"residual": [2], "prior": ["velocity", 8, [3, 6]]}))
+    assert make_decoder(**dec.describe()).prior == ("velocity", 8, (3, 6))
+    x = jnp.tile(jnp.arange(20.0)[:, None], (1, 3))  # a ramp: the extrapolation alone is exact
+    params = plain.init(jax.random.PRNGKey(0), x)
+    np.testing.assert_allclose(dec.base(x)[:, 0], [22.0, 25.0], rtol=1e-5)
+    np.testing.assert_allclose(dec.apply(params, x), plain.apply(params, x) + KB.weights("velocity", [3, 6], 8) @ x[
+        -8:, 2:], rtol=1e-5)
+    with pytest.raises(ValueError, match="target positions"):
+        make_decoder("bilstm", horizon=2, out_dim=1, residual=[2], prior=["velocity", 8, [3]])
+    with pytest.raises(ValueError, match="needs the residual channels"):
+        make_decoder("bilstm", horizon=2, out_dim=1, prior=["velocity", 8, [3, 6]])

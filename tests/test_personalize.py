@@ -30,7 +30,7 @@ def test_writes_results_plots_checkpoints_and_export(run_dir):
     for v in r["final"].values():
         assert len(v["mse"]) == 2 and np.all(np.isfinite(v["mse"])) and np.all(np.asarray(v["rmse_deg"]) > 0)
         assert np.shape(v["per_task"]) == (2, 14)
-    # the extrapolations see what the decoders see: at 52 ms a tuned line beats holding the last reading
+    # the extrapolations see what the decoders see: 80 ms ahead a tuned line beats holding the last reading
     assert np.mean(r["final"]["constant velocity"]["rmse_deg"]) < np.mean(r["final"]["hold last encoder reading"][
         "rmse_deg"])
     h = r["headline"]
@@ -39,7 +39,7 @@ def test_writes_results_plots_checkpoints_and_export(run_dir):
     assert r["timing"]["adaptation_ms"] > 0 and r["timing"]["inference_ms"] > 0
     summary = (run_dir / "summary.md").read_text()
     assert "query MSE (z-scored targets²)" in summary and "RMSE (deg)" in summary and "Wilcoxon" in summary
-    assert "52 ms ahead" in summary
+    assert "80.5 ms ahead" in summary
     for f in ("curves.png", "prediction.png"):
         assert (run_dir / f).stat().st_size > 10_000
     assert sorted(p.name for p in (run_dir / "checkpoints" / "maml").iterdir() if p.name.isdigit()) == ["2", "4"]

@@ -38,6 +38,8 @@ import jax.numpy as jnp
 import optax
 from flax.linen.recurrent import DenseParams  # the parameter-only Dense that flax's LSTM cells use
 
+from learners import kinematic_baselines
+
 
 class PatchConv(nn.Module):
     """`nn.Conv(features, (k,), strides, padding="SAME")` on one sequence (W, C), as k shifted slices and one
@@ -226,6 +228,7 @@ class Decoder:
     hparams: dict[str, Any]
     module: nn.Module
     residual: tuple[int, ...] = ()  # input channels the output is relative to (see make_decoder)
+    prior: tuple = ()  # () or (kind, fit, offsets): the kinematic extrapolation the output is relative to
 
     def init(self, key, window) -> Any:
         """Parameters for windows shaped like `window` (W, C)."""
@@ -244,13 +247,25 @@ class Decoder:
         """Future positions (T, D) for one window (W, C); targets (T, D) enable teacher forcing."""
         if not self.residual:
             return self.module.apply(params, window, targets, teacher_forcing, key)
-        last = window[-1, jnp.asarray(self.residual)]  # (D,): the network predicts the change from it
-        targets = None if targets is None else targets - last
-        return self.module.apply(params, window, targets, teacher_forcing, key) + last
+        base = self.base(window)  # (T, D): the network predicts the change from it
+        targets = None if targets is None else targets - base
+        return self.module.apply(params, window, targets, teacher_forcing, key) + base
+
+    def base(self, window):
+        """What a residual decoder's output is relative to, (T, D): the last reading of the `residual` channels,
+        or their extrapolation by `prior`."""
+        ch = jnp.asarray(self.residual)
+        if not self.prior:
+            return jnp.broadcast_to(window[-1, ch], (self.horizon, len(self.residual)))
+        kind, fit, offsets = self.prior
+        w = jnp.asarray(kinematic_baselines.weights(kind, offsets, fit))
+        return w @ window[-fit:, ch]
 
     def describe(self) -> dict[str, Any]:
         """JSON description that `make_decoder(**desc)` rebuilds."""
         extra = {"residual": list(self.residual)} if self.residual else {}
+        if self.prior:
+            extra["prior"] = [self.prior[0], self.prior[1], list(self.prior[2])]
         return {"name": self.name, "horizon": self.horizon, "out_dim": self.out_dim, **self.hparams, **extra}
 
     def with_conv(self, conv: str) -> Decoder:
@@ -261,7 +276,7 @@ class Decoder:
         `pooled_conv` for several seeds' weights vmapped together)."""
         if self.name not in CONVOLUTIONAL or self.hparams.get("conv", "xla") == conv:
             return self
-        return make_decoder(self.name, self.horizon, self.out_dim, residual=self.residual,
+        return make_decoder(self.name, self.horizon, self.out_dim, residual=self.residual, prior=self.prior,
                             **(self.hparams | {"conv": conv}))
 
 
@@ -306,16 +321,27 @@ def default_unroll() -> int:
     return 8 if jax.default_backend() == "gpu" else 1  # "gpu" for CUDA and ROCm alike
 
 
-def make_decoder(name: str, horizon: int, out_dim: int, residual=(), **hparams) -> Decoder:
+def make_decoder(name: str, horizon: int, out_dim: int, residual=(), prior=(), **hparams) -> Decoder:
     """Build decoder `name` (one of DECODERS) predicting `horizon` future samples of `out_dim` values.
 
     A recurrent decoder given no `unroll` gets `default_unroll()` (recorded in its hparams when not 1), a
     convolutional one given no `conv` gets `default_conv()` (recorded when not "xla"). `residual`: out_dim
     input channels that measure the predicted quantity (in the targets' units); the network then predicts the
-    change from their last value in the window, and the decoder adds it back."""
+    change from their last value in the window, or with `prior` = (kind, fit, offsets) from their extrapolation
+    (`learners.kinematic_baselines.weights`: "velocity" or "acceleration" through the last `fit` samples, to the
+    horizon's `offsets` samples ahead), and the decoder adds it back."""
     residual = tuple(int(c) for c in residual)
     if residual and len(residual) != out_dim:
         raise ValueError(f"residual needs one input channel per output ({out_dim}), got {residual}")
+    if prior:
+        if not residual:
+            raise ValueError("a prior needs the residual channels it extrapolates")
+        kind, fit, offsets = prior
+        prior = (str(kind), int(fit), tuple(int(o) for o in offsets))
+        if len(prior[2]) != horizon:
+            raise ValueError(f"prior offsets must give the {horizon} target positions, got {prior[2]}")
+        kinematic_baselines.weights(*prior[:1], prior[2], prior[1])  # refuses an unknown kind or a short fit
+    prior = tuple(prior)
     if name not in _MODULES:
         raise ValueError(f"unknown decoder {name!r}; choose one of {', '.join(DECODERS)}")
     if hparams.get("lstm", "fused") not in LSTM_IMPLS:
@@ -327,7 +353,7 @@ def make_decoder(name: str, horizon: int, out_dim: int, residual=(), **hparams) 
     if name in CONVOLUTIONAL and "conv" not in hparams and (conv := default_conv()) != "xla":
         hparams["conv"] = conv
     return Decoder(name, horizon, out_dim, dict(hparams), _MODULES[name](horizon=horizon, out_dim=out_dim, **hparams),
-                   residual)
+                   residual, prior)
 
 
 def make_inference_fn(decoder: Decoder):
