@@ -122,8 +122,8 @@ class _Bar:
         if record is not None and "test/before" in record:
             import numpy as np
 
-            self._bar.set_postfix_str(f"test MSE before {np.mean(record['test/before']):.3f} "
-                                      f"after {np.mean(record['test/after']):.3f}")
+            self._bar.set_postfix_str(f"test MSE before {np.mean(record['test/before']):.3g} "
+                                      f"after {np.mean(record['test/after']):.3g}")
 
     def close(self) -> None:
         self._bar.close()
