@@ -420,9 +420,10 @@ def build_parser() -> argparse.ArgumentParser:
     pz.add_argument("--seeds", type=int, help="random restarts run as one vmapped program (default 1; 5 --full)")
     pz.add_argument("--horizon-ms", type=float, help="time from the window's end to the last predicted sample "
                     "(default: the dataset's, see docs/s1_personalisation.md)")
-    pz.add_argument("--prior", default="velocity", choices=("none", "hold", "velocity", "acceleration"),
-                    help="the decoders predict the correction to this extrapolation of the encoder channels "
-                    "(default: velocity; none: the angles themselves, as the study's decoder does)")
+    pz.add_argument("--prior", default="auto", choices=("auto", "none", "hold", "velocity", "acceleration"),
+                    help="the decoders predict the correction to this extrapolation of the encoder channels (default: "
+                    "auto, the better of velocity and acceleration on the training users; none: the angles "
+                    "themselves, as the study's decoder does)")
     pz.set_defaults(fn=cmd_personalize)
     hz = sub.add_parser(
         "horizon",

@@ -32,7 +32,7 @@ import numpy as np
 
 from learners import export
 from learners.checkpoint import Checkpointer
-from learners.kinematic_baselines import make_baseline_evaluator, tune_fit
+from learners.kinematic_baselines import best_fit, make_baseline_evaluator, tune_fit
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.meta_train import make_evaluator, train
 from learners.networks.decoders import make_decoder, pooled_conv
@@ -56,9 +56,9 @@ class PersonalizeConfig:
     scratch_lr: float = 1e-3
     horizon_ms: float | None = None  # time to the last predicted sample (synthetic data; None: the dataset's)
     kinematics_only: bool = True  # also train the kinematics-only decoder (the headline comparison)
-    prior: str = "velocity"  # synthetic data: decoders predict the correction to this encoder extrapolation
-    # ("velocity" or "acceleration", fit tuned on the training tasks), the change from the last reading ("hold"),
-    # or the angles themselves ("none", the study's)
+    prior: str = "auto"  # synthetic data: decoders predict the correction to this encoder extrapolation
+    # ("velocity" or "acceleration", fit tuned on the training tasks; "auto": whichever of the two is better
+    # there), the change from the last reading ("hold"), or the angles themselves ("none", the study's)
     devices: int = 1  # split the seeds over this many devices (seeds must divide)
 
 
@@ -215,7 +215,7 @@ def _pick(record: dict, which: str) -> dict:
     return r
 
 
-PRIORS = ("none", "hold", "velocity", "acceleration")
+PRIORS = ("auto", "none", "hold", "velocity", "acceleration")
 
 
 def decoder_prior(kind: str, ts, split, st, kin, key) -> tuple[tuple, tuple]:
@@ -230,8 +230,10 @@ def decoder_prior(kind: str, ts, split, st, kin, key) -> tuple[tuple, tuple]:
     if kind == "hold":
         return tuple(kin), ()
     offsets = np.arange(1, ts.horizon // ts.target_stride + 1) * ts.target_stride
-    fit = tune_fit(ts, split["train_tasks"], split["train_shots"], st, key, kin, offsets, kind)
-    return tuple(kin), (kind, fit, tuple(offsets.tolist()))
+    kinds = ("velocity", "acceleration") if kind == "auto" else (kind,)
+    fits = {k: best_fit(ts, split["train_tasks"], split["train_shots"], st, key, kin, offsets, k) for k in kinds}
+    kind = min(fits, key=lambda k: fits[k][1])
+    return tuple(kin), (kind, fits[kind][0], tuple(offsets.tolist()))
 
 
 BASELINE_NAMES = {"hold": "hold last encoder reading", "velocity": "constant velocity",
@@ -303,6 +305,15 @@ def _ms(v, fmt: str = ".3f") -> str:
     return f"{a.mean():{fmt}} ± {a.std():{fmt}}" if a.size > 1 else f"{a.mean():{fmt}}"
 
 
+def _prior_note(results: dict) -> str:
+    d = results["config"]["decoder"]
+    if d.get("prior"):
+        kind, fit, _ = d["prior"]
+        return (f" The decoders predict the correction to constant-{kind} extrapolation of the encoders (a fit through "
+                f"the last {fit} samples).")
+    return " The decoders predict the change from the last encoder reading." if d.get("residual") else ""
+
+
 def format_summary(results: dict) -> str:
     """Markdown table of every predictor's test loss, the headline paired test, adaptation time and latency."""
     m = results["meta"]
@@ -318,13 +329,14 @@ def format_summary(results: dict) -> str:
     lines = [f"## Personalisation — {m['source']}; {m['scenario']}", "",
              f"Targets {m['horizon_ms']:.1f} ms ahead (the last of {m.get('n_targets', 5)}); "
              f"{seeds} seed{'s' if seeds > 1 else ''} (mean ± SD over seeds); "
-             f"{len(np.ravel(results['final']['maml']['per_task'][0]))} test tasks.", "", *rows, "",
+             f"{len(np.ravel(results['final']['maml']['per_task'][0]))} test tasks." + _prior_note(results), "",
+             *rows, "",
              f"Lowest test loss: **{best}**. Loss > 2 counts as a failed adaptation (the study's line)."]
     h = results.get("headline")
     if h:
         lines.append(f"EMG + IMU + encoders against encoders only (same network, training and adaptation): "
                      f"**{h['better']}** is better; {h['a']} beats {h['b']} on {h['tasks_a_better']} of "
-                     f"{h['n_tasks']} test tasks, median difference {h['median_difference']:+.4f}, Wilcoxon "
+                     f"{h['n_tasks']} test tasks, median difference {h['median_difference']:+.3g}, Wilcoxon "
                      f"signed-rank p = {h['p_value']:.3g}.")
     lines.append(f"Adaptation ({results['config']['maml']['inner_steps']} inner steps on {t['support_windows']} "
                  f"windows of one shot): {t['adaptation_ms']:.1f} ms; single-window inference: "

@@ -53,8 +53,8 @@ def scenario_setup(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, 
     normalisation statistics, and its own initialisation. The standalone model's CNN uses `standalone_conv`
     (default: `pooled_conv(seeds)`); MAML's outer learning rate follows `outer_decay` (`outer_adam`);
     `movement_split` is new_movements' split ("load": unloaded → loaded, "random": a random 11:3 per seed).
-    On the simulated data the decoders predict the correction to constant-velocity extrapolation of the encoder
-    channels (`personalize.decoder_prior`, fit tuned on the first seed's training tasks) and, with
+    On the simulated data the decoders predict the correction to the better of constant-velocity and -acceleration
+    extrapolation of the encoder channels on the first seed's training tasks (`personalize.decoder_prior`) and, with
     `kinematics_only`, a third learner is MAML on the same network with every channel but the encoders zeroed.
     """
     splits = [myo.scenario_split(ds, scenario, seed=s, movement_split=movement_split) for s in range(seeds)]
@@ -62,7 +62,7 @@ def scenario_setup(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, 
     norm = _stack([stats(ds.tasks, sp["train_tasks"], sp["train_shots"]) for sp in splits])
     ts = myo.scenario_tasks(ds, scenario)
     kin = kinematic_channels(ts)
-    residual, prior = decoder_prior("velocity", ts, splits[0], jax.tree.map(lambda a: np.asarray(a[0]), norm), kin,
+    residual, prior = decoder_prior("auto", ts, splits[0], jax.tree.map(lambda a: np.asarray(a[0]), norm), kin,
                                     jax.random.fold_in(key, 4))
     dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1], residual=residual, prior=prior)
     keys = jax.random.split(jax.random.fold_in(key, 1), seeds)

@@ -83,8 +83,14 @@ def tune_fit(ts, train_tasks, train_shots, norm, key, channels, offsets, kind: s
              candidates=FIT_SAMPLES) -> int:
     """The fit length (from `candidates` no longer than the window) with the lowest z-scored MSE on windows of the
     training tasks."""
-    if kind == "hold":
-        return 1
+    return best_fit(ts, train_tasks, train_shots, norm, key, channels, offsets, kind,
+                    windows_per_shot=windows_per_shot, candidates=candidates)[0]
+
+
+def best_fit(ts, train_tasks, train_shots, norm, key, channels, offsets, kind: str, *, windows_per_shot: int = 8,
+             candidates=FIT_SAMPLES) -> tuple[int, float]:
+    """(fit length, its z-scored MSE on windows of the training tasks), as `tune_fit` picks it."""
+    candidates = [1] if kind == "hold" else candidates
     candidates = [c for c in candidates if c <= ts.window] or [ts.window]  # a fit cannot reach before the window
     ep = ts.sample_episode(key, jnp.asarray(train_tasks), len(train_tasks), 1, windows_per_shot,
                            jnp.asarray(train_shots))
@@ -95,4 +101,5 @@ def tune_fit(ts, train_tasks, train_shots, norm, key, channels, offsets, kind: s
         w = jnp.asarray(weights(kind, offsets, fit))
         pred = jax.vmap(lambda xx, w=w: predict(xx, w, channels))(x)
         losses.append(float(_scores(pred, y, norm[1])[0].mean()))
-    return int(candidates[int(np.argmin(losses))])
+    i = int(np.argmin(losses))
+    return int(candidates[i]), losses[i]

@@ -79,3 +79,18 @@ def test_the_fit_length_is_tuned_on_training_windows_and_bad_requests_say_why():
         KB.weights("jerk", [4], 8)
     with pytest.raises(ValueError, match="more than 2 samples"):
         KB.weights("acceleration", [4], 2)
+
+
+def test_the_auto_prior_picks_the_extrapolation_that_is_better_on_the_training_tasks():
+    from exolab.personalize import decoder_prior
+
+    ts = _poly_tasks(2)  # parabolas: constant acceleration is exact, constant velocity is not
+    split = {"train_tasks": np.arange(4), "train_shots": np.arange(3)}
+    mt, sd = stats(ts, split["train_tasks"])[1]
+    st = ((np.r_[0.0, mt].astype(np.float32), np.r_[1.0, sd].astype(np.float32)), (mt, sd))  # channels 1, 2 = targets
+    residual, prior = decoder_prior("auto", ts, split, st, [1, 2], jax.random.PRNGKey(0))
+    assert residual == (1, 2) and prior[0] == "acceleration" and prior[2] == (4, 8)
+    assert decoder_prior("hold", ts, split, st, [1, 2], jax.random.PRNGKey(0)) == ((1, 2), ())
+    assert decoder_prior("none", ts, split, st, [1, 2], jax.random.PRNGKey(0)) == ((), ())
+    with pytest.raises(ValueError, match="prior must be one of"):
+        decoder_prior("jerk", ts, split, st, [1, 2], jax.random.PRNGKey(0))
