@@ -13,14 +13,19 @@ more than `TX_BACKLOG` bytes unread raises `LinkLost`, as does a port that goes 
 opens `.port`, the slave) and runs a thread that answers like the Arduino firmware would — the actuator board
 acknowledges and applies pressure commands and vents (zero pressure) when no valid command has arrived for
 `command_timeout_s` (the firmware's own fallback, default `COMMAND_TIMEOUT_S`); the encoder board streams counts
-from `angles_fn()` at `rate_hz`. `.applied` lists (time, pressure) of every change of the actuator's output.
+from `angles_fn()` at `rate_hz`. `.applied` lists (time, pressure) of every change of the actuator's output,
+`.last_command_at` the time of its last applied command (the start of the firmware's timeout), `.passes` the
+times of its thread's last 4096 passes (each reads what has arrived, then acts: a gap shows a starved thread).
 Faults to exercise the host: `inject(raw_bytes)` (garbage), `drop_next(n)` (frames lost), `stall()` (stops
-sending and acting on commands), `hang()` (the firmware freezes: reads nothing, so the host's writes pile up),
+sending and acting on commands), `cut_return()` (the board → host line is lost: the board goes on reading and
+applying commands, but nothing it sends reaches the host, so an actuator's acknowledgements stop while its
+output follows the host), `hang()` (the firmware freezes: reads nothing, so the host's writes pile up),
 `unplug()` (closes the pty).
 """
 
 from __future__ import annotations
 
+import collections
 import os
 import struct
 import threading
@@ -145,8 +150,12 @@ class SimulatedBoard:
         self.pressure = np.zeros(3)
         self.applied: list[tuple[float, np.ndarray]] = []
         self.vents = 0  # times the firmware's command timeout vented
+        self.last_command_at: float | None = None
+        self.passes: collections.deque[float] = collections.deque(maxlen=4096)
         self.received: list[framing.Frame] = []
         self._drop, self._stalled, self._hung, self._alive = 0, False, False, True
+        self._return_cut = False
+        self.cut_frames = 0  # frames the board sent into a cut return line (`cut_return`)
         self.overflows = 0  # frames lost because the host was not reading (the pty buffer was full)
         self._seq = 0
         self._lock = threading.Lock()
@@ -157,6 +166,9 @@ class SimulatedBoard:
         frame = framing.encode(self._seq, payload)
         self._seq = (self._seq + 1) % 256
         with self._lock:
+            if self._return_cut:
+                self.cut_frames += 1
+                return
             if self._drop:
                 self._drop -= 1
                 return
@@ -186,6 +198,7 @@ class SimulatedBoard:
             except OSError:
                 return
             now = time.monotonic()
+            self.passes.append(now)
             for f in dec.feed(data):
                 self.received.append(f)
                 if self.kind == "actuator" and not self._stalled:
@@ -195,7 +208,7 @@ class SimulatedBoard:
                         continue
                     if kind == "pressure":
                         self._apply(p, now)
-                        last_cmd = now
+                        last_cmd = self.last_command_at = now
                         self._write(b"K" + struct.pack("<B", f.seq))
             if self.kind == "actuator" and now - last_cmd > self.command_timeout_s and np.any(self.pressure):
                 self._apply(np.zeros(3), now)
@@ -214,6 +227,12 @@ class SimulatedBoard:
 
     def stall(self, stalled: bool = True) -> None:
         self._stalled = stalled
+
+    def cut_return(self, cut: bool = True) -> None:
+        """Lose the board → host line (a broken TX wire): commands are still read and applied, nothing sent
+        back arrives."""
+        with self._lock:
+            self._return_cut = cut
 
     def hang(self, hung: bool = True) -> None:
         self._hung = hung

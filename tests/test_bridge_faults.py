@@ -1,6 +1,7 @@
 """Fault injection against the bridge's control loop (simulated boards on pty pairs): every fault ends at zero
 pressure, sent before its cause is logged, within the bounds docs/bridge.md states (measured there by
-benchmarks/bridge_faults.py; the checks here count ticks and commands, with wide margins on any time)."""
+benchmarks/bridge_faults.py; the checks here count ticks and commands, with wide margins on any time, except the
+contract's own bound on the host's zero reaching a board that still reads: one control period)."""
 
 import _thread
 import errno
@@ -232,17 +233,62 @@ def test_a_slow_decoder_call_costs_one_safe_tick_not_its_duration(rig):
 
 def test_an_actuator_that_stops_acknowledging_stops_the_loop_and_its_firmware_vents(rig):
     act, enc, a, e, lg, path, order = rig
-    gravity, stalled = _at_tick(30, act.stall)
+    at_stall = []
+    gravity, stalled = _at_tick(10, lambda: at_stall.append(act.pressure.copy()) or act.stall())  # early: a
+    # starved host could lose acks to load before a late stall
     loop = ControlLoop(a, e, lg, reference_deg=REF, gravity_fn=gravity)
     reason = loop.run(5.0)
     assert "unacknowledged" in reason
     lg.flush()
     after = [r for r in log.read(path) if "cmd" in r and r["t"] > stalled[0]]
     assert len(after) <= loop.cfg.max_unacked + 2
-    assert _wait(lambda: not np.any(act.pressure), act.command_timeout_s + 1.0) and act.vents >= 1
+    assert _wait(lambda: not np.any(act.pressure), act.command_timeout_s + 1.0)
+    if not np.any(at_stall[0]):
+        return  # a loaded host's stream timeouts had zeroed the command before the stall: nothing to vent
+    assert act.vents >= 1
     vent_t = act.applied[-1][0]
     assert vent_t - stalled[0] < act.command_timeout_s + 0.3  # the firmware's own timeout (docs/bridge.md
     # measures it); a wide margin for a board thread starved by a loaded host
+
+
+def test_an_actuator_whose_acks_are_lost_stops_the_loop_and_the_hosts_zero_reaches_it(rig):
+    """The board → host line breaks: the board goes on applying commands, only its acks are lost, so the zero
+    must come from the host, within one control period of its detection."""
+    act, enc, a, e, lg, path, order = rig
+    gravity, cut = _at_tick(3, act.cut_return)  # early: a starved host could lose acks to load before a late cut
+    loop = ControlLoop(a, e, lg, reference_deg=REF, gravity_fn=gravity)
+    stop, send, detected, zero_sent = loop.safe_stop, a.send, [], []
+
+    def timed_stop(error):
+        detected.append((time.monotonic(), error, act.vents))
+        return stop(error)
+
+    def timed_send(payload, **kw):
+        if detected and not zero_sent:
+            zero_sent.append(time.monotonic())  # handed to the link (the board may read it before send returns)
+        return send(payload, **kw)
+
+    loop.safe_stop, a.send = timed_stop, timed_send
+    reason = loop.run(5.0)
+    assert cut, f"the loop stopped before the fault ({reason})"
+    assert "unacknowledged" in reason and len(detected) == 1
+    t_detect, error, vents = detected[0]
+    assert isinstance(error, boards.AckLost)
+    lg.flush()
+    after = [r for r in log.read(path) if "cmd" in r and r["t"] > cut[0]]
+    assert len(after) <= loop.cfg.max_unacked + 2  # detected within max_unacked + 1 ticks of the cut
+    _assert_stopped_at_zero(act, order, lg, path, "AckLost")  # the zero sent first, no tick after detection
+    assert act.cut_frames >= loop.cfg.max_unacked  # the board went on applying (and acking into the cut line)
+    assert act.vents == vents  # the zero after detection is the host's, not the firmware's
+    t_zero, period = act.applied[-1][0], 1 / loop.cfg.rate_hz  # the board's clock when it read the zero
+    assert t_detect <= zero_sent[0]
+    if t_zero < zero_sent[0]:  # already at zero: a loaded host's stream timeouts zeroed the last commands
+        assert not any(np.any(r["cmd"]) for r in log.read(path) if "cmd" in r and r["t"] >= t_zero - period)
+    elif t_zero - t_detect > period:  # only a starved process (host and board threads alike) may take longer:
+        # then the board applied the zero in its first pass after the write (one more pass may have read just
+        # before it landed), and the write came at detection
+        between = [t for t in act.passes if zero_sent[0] <= t < t_zero]
+        assert len(between) <= 2 and zero_sent[0] - t_detect <= period, (t_zero - t_detect, len(between))
 
 
 def test_a_board_that_stops_reading_never_blocks_a_send():
