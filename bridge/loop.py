@@ -1,8 +1,8 @@
 """The exoskeleton's control loop on the host: sensors → decoder → PD + gravity compensation → safety → boards.
 
 Each tick (`step`, at `rate_hz`):
-1. take in the actuator board's acknowledgements: more than `max_unacked` commands unacknowledged raises
-   `boards.AckLost`; a log the disk refused raises `log.LogFailed`;
+1. take in the actuator board's acknowledgements: more than `max_unacked` commands unacknowledged, the oldest
+   for more than `max_unacked` control periods, raises `boards.AckLost`; a log the disk refused raises `log.LogFailed`;
 2. read every encoder frame (angles, board-clock velocity) and every EMG frame waiting (ring buffer of the
    decoder's window, e.g. 250 ms); kick the watchdog of each link that delivered;
 3. every `hop` new EMG samples (30 in the study), hand the window to the decoder, which runs in a thread beside
@@ -159,7 +159,7 @@ class ControlLoop:
         self._emg_new = 0
         self._late = False
         self._beside = _Beside(self._infer) if decoder is not None else None
-        self._unacked: list[int] = []  # sequence numbers of the commands sent and not yet acknowledged
+        self._unacked: list[tuple[int, float]] = []  # (sequence number, time sent) of commands not yet acknowledged
         self.ticks = 0
         self.stop_reason: str | None = None
         self._stopped_on: BaseException | None = None
@@ -247,9 +247,13 @@ class ControlLoop:
                 kind, values = boards.parse(f.payload)
             except ValueError:
                 continue
-            if kind == "ack" and values[0] in self._unacked:
-                del self._unacked[:self._unacked.index(values[0]) + 1]
-        if len(self._unacked) > self.cfg.max_unacked:
+            seqs = [q for q, _ in self._unacked]
+            if kind == "ack" and values[0] in seqs:
+                del self._unacked[:seqs.index(values[0]) + 1]
+        # more than max_unacked commands AND the oldest older than as many control periods: a burst of catch-up
+        # ticks after the host was starved sends many commands at once, which is no sign of a silent board
+        if (len(self._unacked) > self.cfg.max_unacked
+                and time.monotonic() - self._unacked[0][1] > self.cfg.max_unacked / self.cfg.rate_hz):
             raise boards.AckLost(f"{getattr(self.actuator, 'port', 'the actuator')}: {len(self._unacked)} commands "
                                  f"unacknowledged (more than max_unacked={self.cfg.max_unacked}); the board is not "
                                  f"answering")
@@ -286,7 +290,7 @@ class ControlLoop:
             record["decoder"] = self.decoder.version
         self.log.samples(self.ticks, raw)
         self.log.write(record)
-        self._unacked.append(self.actuator.send(boards.pressure_payload(cmd)))
+        self._unacked.append((self.actuator.send(boards.pressure_payload(cmd)), time.monotonic()))
         self.ticks += 1
         return record
 

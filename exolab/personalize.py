@@ -223,8 +223,9 @@ def decoder_prior(kind: str, ts, split, st, kin, key) -> tuple[tuple, tuple]:
     extrapolation with its fit length tuned on the training tasks (as the baselines' are)."""
     if kind not in PRIORS:
         raise ValueError(f"prior must be one of {', '.join(PRIORS)}, got {kind!r}")
-    if kind == "none" or kin is None:
+    if kind == "none" or not kin:
         return (), ()
+    kin = list(kin)
     if not all(np.allclose(a[kin], b, rtol=1e-4) for a, b in zip(st[0], st[1], strict=True)):
         raise ValueError("a decoder prior needs the encoder channels normalised like the targets")
     if kind == "hold":
