@@ -3,10 +3,8 @@ pressure, sent before its cause is logged, within the bounds docs/bridge.md stat
 benchmarks/bridge_faults.py; the checks here count ticks and commands, with wide margins on any time, except the
 contract's own bound on the host's zero reaching a board that still reads: one control period)."""
 
-import _thread
 import errno
 import math
-import threading
 import time
 from types import SimpleNamespace
 
@@ -142,12 +140,28 @@ def test_any_exception_in_a_tick_sends_zero_first_then_logs_the_cause(rig, make_
         base.close()
 
 
-def test_ctrl_c_between_ticks_stops_at_zero(rig):
+def test_ctrl_c_between_ticks_stops_at_zero(rig, monkeypatch):
+    """Ctrl-C lands in the sleep between ticks, as it mostly does: here in the 10th sleep, at a known tick rather
+    than by a timer thread (which a loaded host fires late, after the loop may have stopped for another reason)."""
+    import bridge.loop
+
     act, enc, a, e, lg, path, order = rig
     loop = ControlLoop(a, e, lg, reference_deg=REF)
-    threading.Timer(0.3, _thread.interrupt_main).start()  # lands in the sleep between ticks, as Ctrl-C mostly does
+
+    class Clock:  # the loop's `time`, whose 10th sleep is interrupted
+        monotonic = staticmethod(time.monotonic)
+        sleeps = 0
+
+        def sleep(self, s):
+            Clock.sleeps += 1
+            if Clock.sleeps == 10:
+                raise KeyboardInterrupt
+            time.sleep(s)
+
+    monkeypatch.setattr(bridge.loop, "time", Clock())
     with pytest.raises(KeyboardInterrupt):
         loop.run(5.0)
+    assert loop.ticks == 10
     _assert_stopped_at_zero(act, order, lg, path, "KeyboardInterrupt")
 
 
