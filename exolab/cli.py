@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import pathlib
 import sys
 
@@ -22,7 +23,8 @@ USER_ERRORS = (ValueError, FileNotFoundError)
 
 def _out_folder(path) -> pathlib.Path:
     """`path` as the folder a command writes into (made later, by the command); a ValueError, before any work,
-    where it or a folder above it exists as something other than a folder."""
+    where it or a folder above it exists as something other than a folder, or the nearest existing one is not
+    writable."""
     path = pathlib.Path(path)
     for p in (path, *path.parents):
         if p.exists():
@@ -30,6 +32,9 @@ def _out_folder(path) -> pathlib.Path:
                 what = "is an existing file" if p == path else f"would be inside {p}, an existing file"
                 raise ValueError(f"the output folder {path} {what}; pass --out a folder to write into (new or "
                                  "existing), or move the file away")
+            if not os.access(p, os.W_OK | os.X_OK):
+                raise ValueError(f"the output folder {path} cannot be written: {p} is not writable by this user; "
+                                 "pass --out a folder you can write to")
             break
     return path
 

@@ -89,6 +89,19 @@ def test_an_out_that_is_an_existing_file_exits_2_before_any_work(argv, tmp_path,
     assert "inside" in capsys.readouterr().err
 
 
+def test_an_out_in_a_folder_this_user_cannot_write_exits_2(tmp_path, monkeypatch, capsys):
+    import os
+
+    from exolab import cli
+
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    real = os.access
+    monkeypatch.setattr(cli.os, "access", lambda p, mode: False if str(p) == str(locked) else real(p, mode))
+    assert main(["personalize", "--epochs", "1", "--out", str(locked / "run")]) == 2
+    assert "cannot be written" in capsys.readouterr().err and not (locked / "run").exists()
+
+
 def test_a_default_out_that_is_an_existing_file_exits_2(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "runs").mkdir()
