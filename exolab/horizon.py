@@ -22,7 +22,7 @@ import numpy as np
 
 from exolab import personalize
 from learners.export import atomic_write
-from learners.kinematic_baselines import make_baseline_evaluator, tune_fit
+from learners.kinematic_baselines import score_all
 from tasks import myo
 
 HORIZONS_MS = (40, 52, 80, 120, 160, 200, 250, 300)
@@ -42,17 +42,10 @@ def kinematic_errors(ts, split, st, key, horizons_ms, tasks: str = "test", windo
     norm = personalize.seeded(st, 1)
     out = {}
     for h in horizons_ms:
-        n_targets = ts.horizon // ts.target_stride
-        horizon, stride = myo.horizon_samples(h, n_targets)
-        th = ts.replace(horizon=horizon, target_stride=stride)
-        offsets = np.arange(1, n_targets + 1) * stride
-        ev = make_baseline_evaluator(th, pools, norm, jax.random.fold_in(key, 2), [18, 19, 20], offsets, k_shot=1,
-                                     windows_per_shot=windows_per_shot)
-        out[h] = {}
-        for kind, name in BASELINES.items():
-            fit = tune_fit(th, split["train_tasks"], split["train_shots"], st, jax.random.fold_in(key, 4),
-                           [18, 19, 20], offsets, kind)
-            out[h][name] = float(np.mean(ev(kind, fit)["test/after_rmse_deg"]))
+        horizon, stride = myo.horizon_samples(h, ts.horizon // ts.target_stride)
+        r = score_all(ts.replace(horizon=horizon, target_stride=stride), pools, norm, key, list(myo.ENCODER_CHANNELS),
+                      split["train_tasks"], split["train_shots"], st, k_shot=1, windows_per_shot=windows_per_shot)
+        out[h] = {name: float(np.mean(r[kind]["test/after_rmse_deg"])) for kind, name in BASELINES.items()}
     return out
 
 

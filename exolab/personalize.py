@@ -32,7 +32,7 @@ import numpy as np
 
 from learners import export
 from learners.checkpoint import Checkpointer
-from learners.kinematic_baselines import best_fit, make_baseline_evaluator, tune_fit
+from learners.kinematic_baselines import best_fit, score_all, target_offsets
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.meta_train import make_evaluator, train
 from learners.networks.decoders import make_decoder, pooled_conv
@@ -80,7 +80,8 @@ def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_
         if cfg.horizon_ms is not None:
             horizon, stride = myo.horizon_samples(cfg.horizon_ms, ts.horizon // ts.target_stride)
             ts = ts.replace(horizon=horizon, target_stride=stride)
-        return ts, split, {"kinematic_channels": [18, 19, 20], "horizon_ms": ts.horizon / myo.S.EMG_HZ * 1e3,
+        return ts, split, {"kinematic_channels": list(myo.ENCODER_CHANNELS),
+                           "horizon_ms": ts.horizon / myo.S.EMG_HZ * 1e3,
                            "source": "simulated exo3, 8 users × 14 movements × 5 repetitions",
                                  "scenario": scenario, "targets": "3 joint angles (rad)",
                                  "targets_in_rad": True, "sample_hz": 1925.125,
@@ -230,7 +231,7 @@ def decoder_prior(kind: str, ts, split, st, kin, key) -> tuple[tuple, tuple]:
         raise ValueError("a decoder prior needs the encoder channels normalised like the targets")
     if kind == "hold":
         return tuple(kin), ()
-    offsets = np.arange(1, ts.horizon // ts.target_stride + 1) * ts.target_stride
+    offsets = target_offsets(ts)
     kinds = ("velocity", "acceleration") if kind == "auto" else (kind,)
     fits = {k: best_fit(ts, split["train_tasks"], split["train_shots"], st, key, kin, offsets, k) for k in kinds}
     kind = min(fits, key=lambda k: fits[k][1])
@@ -243,17 +244,10 @@ BASELINE_NAMES = {"hold": "hold last encoder reading", "velocity": "constant vel
 
 def _baselines(ts, split, pools, norm, st, key, channels, mc) -> dict:
     """The encoder extrapolations scored on the learners' query windows; fit lengths tuned on training tasks."""
-    stride = ts.target_stride
-    offsets = np.arange(1, ts.horizon // stride + 1) * stride
-    evaluate = make_baseline_evaluator(ts, pools, norm, jax.random.fold_in(key, 2), channels, offsets,
-                                       k_shot=mc.k_shot, windows_per_shot=mc.eval_windows_per_shot)
-    out = {}
-    for kind, name in BASELINE_NAMES.items():
-        fit = tune_fit(ts, split["train_tasks"], split["train_shots"], st, jax.random.fold_in(key, 4), channels,
-                       offsets, kind)
-        r = evaluate(kind, fit)
-        out[name] = _pick(r, "after") | {"fit_samples": fit}
-    return out
+    r = score_all(ts, pools, norm, key, channels, split["train_tasks"], split["train_shots"], st, k_shot=mc.k_shot,
+                  windows_per_shot=mc.eval_windows_per_shot)
+    return {name: _pick(r[kind], "after") | {"fit_samples": r[kind]["fit_samples"]}
+            for kind, name in BASELINE_NAMES.items()}
 
 
 def paired(a: dict, b: dict, name_a: str, name_b: str) -> dict:

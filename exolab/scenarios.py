@@ -28,7 +28,7 @@ import scipy.stats
 from exolab.personalize import BASELINE_NAMES, decoder_prior
 from learners.checkpoint import Checkpointer
 from learners.export import atomic_write
-from learners.kinematic_baselines import make_baseline_evaluator, tune_fit
+from learners.kinematic_baselines import score_all
 from learners.maml import MAMLConfig, decoder_predict, make_maml, outer_adam
 from learners.meta_train import make_evaluator, train
 from learners.networks.decoders import make_decoder, pooled_conv
@@ -88,24 +88,15 @@ def kinematic_channels(ts) -> tuple[int, ...] | None:
     return ch if same else None
 
 
-def _baselines(ts, pools, norm, key, mc) -> dict:
+def _baselines(ts, kin, pools, norm, key, mc) -> dict:
     """Per-seed z-scored MSE and RMSE (deg) of the encoder extrapolations on the learners' query windows; fit
     lengths tuned on the first seed's training tasks."""
-    kin = kinematic_channels(ts)
     if kin is None:
         return {}
-    stride = ts.target_stride
-    offsets = np.arange(1, ts.horizon // stride + 1) * stride
-    ev = make_baseline_evaluator(ts, pools, norm, jax.random.fold_in(key, 2), kin, offsets, k_shot=mc.k_shot,
-                                 windows_per_shot=mc.eval_windows_per_shot)
-    norm0 = jax.tree.map(lambda a: np.asarray(a[0]), norm)
-    out = {}
-    for kind, name in BASELINE_NAMES.items():
-        fit = tune_fit(ts, np.asarray(pools["train_tasks"][0]), np.asarray(pools["train_shots"][0]), norm0,
-                       jax.random.fold_in(key, 4), kin, offsets, kind)
-        r = ev(kind, fit)
-        out[name] = {"mse": r["test/after"], "rmse_deg": r["test/after_rmse_deg"], "fit_samples": fit}
-    return out
+    first = jax.tree.map(lambda a: np.asarray(a[0]), (pools["train_tasks"], pools["train_shots"], norm))
+    r = score_all(ts, pools, norm, key, kin, *first, k_shot=mc.k_shot, windows_per_shot=mc.eval_windows_per_shot)
+    return {name: {"mse": r[kind]["test/after"], "rmse_deg": r[kind]["test/after_rmse_deg"],
+                   "fit_samples": r[kind]["fit_samples"]} for kind, name in BASELINE_NAMES.items()}
 
 
 def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key, progress=None,
@@ -142,7 +133,8 @@ def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, ke
             "t": None if t is None else float(t.statistic), "p": None if t is None else float(t.pvalue),
             "maml_failures": int((maml_final > FAILURE_LOSS).sum()),
             "standalone_failures": int((alone > FAILURE_LOSS).sum()),
-            "baselines": _baselines(ts, pools, norm, key, mc)} | _kinematics_headline(out, maml_final, seeds)
+            "baselines": _baselines(ts, kinematic_channels(ts), pools, norm, key, mc),
+            } | _kinematics_headline(out, maml_final, seeds)
 
 
 def _kinematics_headline(out: dict, maml_final, seeds: int) -> dict:

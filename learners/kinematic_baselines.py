@@ -103,3 +103,23 @@ def best_fit(ts, train_tasks, train_shots, norm, key, channels, offsets, kind: s
         losses.append(float(_scores(pred, y, norm[1])[0].mean()))
     i = int(np.argmin(losses))
     return int(candidates[i]), losses[i]
+
+
+def target_offsets(ts) -> np.ndarray:
+    """(T,) EMG samples from a window's last sample to each of its targets."""
+    return np.arange(1, ts.horizon // ts.target_stride + 1) * ts.target_stride
+
+
+def score_all(ts, pools, norm, key, channels, train_tasks, train_shots, train_norm, *, k_shot: int,
+              windows_per_shot: int, targets_in_rad: bool = True) -> dict:
+    """{kind: `make_baseline_evaluator`'s dict | {"fit_samples": fit}} for every kind of KINDS, each with its fit
+    length tuned (`tune_fit`, `train_norm`) on the training tasks; the evaluator uses fold_in(key, 2), the tuning
+    fold_in(key, 4)."""
+    offsets = target_offsets(ts)
+    evaluate = make_baseline_evaluator(ts, pools, norm, jax.random.fold_in(key, 2), channels, offsets, k_shot=k_shot,
+                                       windows_per_shot=windows_per_shot, targets_in_rad=targets_in_rad)
+    out = {}
+    for kind in KINDS:
+        fit = tune_fit(ts, train_tasks, train_shots, train_norm, jax.random.fold_in(key, 4), channels, offsets, kind)
+        out[kind] = evaluate(kind, fit) | {"fit_samples": fit}
+    return out
