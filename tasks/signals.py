@@ -101,7 +101,7 @@ class _Hold:
 
     def push(self, x: np.ndarray, emg_idx: np.ndarray) -> np.ndarray:
         self.buf = x if self.buf is None else np.concatenate([self.buf, x])
-        if self.buf is None or not len(self.buf):
+        if not len(self.buf):
             raise ValueError("a stream must deliver a sample before the first EMG sample it is held onto")
         j = np.floor(emg_idx * (self.fs / EMG_HZ) + 1e-9).astype(np.int64) - self.base
         j = np.clip(j, 0, len(self.buf) - 1)
