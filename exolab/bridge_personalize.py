@@ -71,6 +71,7 @@ class OnlineJob:
     adapt_optimizer: str = "sgd"
     adapt_lr: float = 3e-4  # ... or any other (e.g. 10 Adam steps at 1e-3)
     rate_hz: float = 100.0
+    max_unacked: int = 10  # actuator commands left unacknowledged (and periods) before the loop stops (AckLost)
     assist: float = 0.5  # share of the PD + gravity law the exoskeleton gives (the offline generator's)
     load_kg: float = 2.0
     band_cm: float = 2.0
@@ -82,7 +83,7 @@ class OnlineJob:
     def __post_init__(self):
         if self.adapt_optimizer not in ("sgd", "adam"):
             raise ValueError(f"adapt_optimizer must be 'sgd' or 'adam', got {self.adapt_optimizer!r}")
-        for f in ("meta_epochs", "reps_task1", "adapt_steps", "support_windows"):
+        for f in ("meta_epochs", "reps_task1", "adapt_steps", "support_windows", "max_unacked"):
             if getattr(self, f) < 1:
                 raise ValueError(f"{f} must be ≥ 1 (task 1's first repetition is the support set), "
                                  f"got {getattr(self, f)}")
@@ -271,7 +272,8 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | No
         log.rotate(out / "loop.jsonl")  # one generation of the previous session's log and samples is kept
         lg = log.LoopLog(out / "loop.jsonl")
         links.append(lg)
-        cfg = LoopConfig(rate_hz=job.rate_hz, kp=job.assist * robot.config.kp, kd=job.assist * robot.config.kd,
+        cfg = LoopConfig(rate_hz=job.rate_hz, max_unacked=job.max_unacked,
+                         kp=job.assist * robot.config.kp, kd=job.assist * robot.config.kd,
                          emg_channels=tuple(range(len(myo.MUSCLES))), window=mm["window"],
                          velocity_window_s=0.004,
                          limits=safety.Limits(max_velocity_dps=360.0))

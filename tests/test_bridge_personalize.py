@@ -160,7 +160,9 @@ def _untrained_meta_model(user):
 
 def test_online_personalisation_runs_through_the_bridge_and_swaps_parameters_without_stopping(tmp_path, user):
     job = BP.OnlineJob(reps_task1=1, reps_task2=1, move_s=0.6, rest_s=0.35, hold_s=0.4, settle_s=1.0,
-                       adapt_rest_s=1.5, support_windows=16, out=str(tmp_path / "online"))
+                       adapt_rest_s=1.5, support_windows=16, out=str(tmp_path / "online"), max_unacked=100)
+    # max_unacked=100: the simulated rig shares 2 loaded cores with the other test workers and this is not a
+    # timing test (a board silent for 10 periods stopping the loop is tests/test_bridge_faults.py's)
     lines = []
     s = BP.run(job, mm=_untrained_meta_model(user), log_fn=lines.append)
     out = tmp_path / "online"
