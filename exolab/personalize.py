@@ -2,8 +2,9 @@
 
 Synthetic default (the study's online phase): meta-train on 6 simulated users' unloaded movements, then
 adapt to the 2 unseen users' loaded movements from one repetition each with the inner loop's 2 gradient
-steps. `--data ninapro`: the same protocol on NinaPro DB1 (meta-train on subjects 1–10, personalise to
-11–13; movements split 9:3 likewise). Three learners share one network, one data split and one test episode:
+steps. `--data ninapro`: the same protocol on NinaPro DB1 (`--data-dir`, default ../shared/data; meta-train
+on movements 1–9 of all but the test subjects — by default the highest-numbered third — and personalise to
+movements 10–12 of the test subjects). Three learners share one network, one data split and one test episode:
 
 - maml: meta-trained, then adapted with the inner loop;
 - pooled: trained conventionally on the pooled training windows (the study's standalone model), tested as is
@@ -46,6 +47,8 @@ DECODER_ALIASES = {"attention": "attention_cnn_lstm", "ibpa": "parallel_cnn_lstm
 @dataclasses.dataclass(frozen=True)
 class PersonalizeConfig:
     data: str = "synthetic"  # or "ninapro"
+    data_dir: str | None = None  # ninapro: the folder of S<n>_A1_E1.mat files (None: ../shared/data's)
+    test_subjects: tuple[int, ...] | None = None  # ninapro: None = the highest-numbered third of the folder's
     full: bool = False
     small_data: bool = False  # the quick simulated dataset (tests, notebook)
     decoder: str = "attention_cnn_lstm"
@@ -87,21 +90,35 @@ def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_
                                  "targets_in_rad": True, "sample_hz": 1925.125,
                                  "stride_samples": 30}
     if cfg.data == "ninapro":
-        from tasks import ninapro
-
-        ts = ninapro.load_tasks()
-        subj = np.array([int(n.split("/")[0][1:]) for n in ts.task_names])
-        mov = np.array([int(n.split("/")[1][1:]) for n in ts.task_names])
-        train_t = np.flatnonzero((subj <= 10) & (mov <= 9))
-        test_t = np.flatnonzero((subj > 10) & (mov > 9))
-        every = np.arange(ts.n_shots)
-        split = {"train_tasks": train_t, "test_tasks": test_t, "train_shots": every, "test_shots": every}
-        return ts, split, {"kinematic_channels": None, "horizon_ms": ts.horizon / ninapro.FS_HZ * 1e3,
-                           "source": "NinaPro DB1 exercise 1", "scenario": "subjects 1-10 movements 1-9 → "
-                           "subjects 11-13 movements 10-12", "targets": "22 glove sensors (raw units)",
-                           "targets_in_rad": False, "sample_hz": 100.0,
-                           "stride_samples": 1}
+        return _ninapro_data(cfg)
     raise ValueError(f"--data must be 'synthetic' or 'ninapro', got {cfg.data!r}")
+
+
+def _ninapro_data(cfg: PersonalizeConfig):
+    from tasks import ninapro
+
+    folder = pathlib.Path(cfg.data_dir) if cfg.data_dir is not None else ninapro.DEFAULT_DIR
+    subjects = list(ninapro.subject_files(folder))
+    test_s = ninapro.default_test_subjects(subjects) if cfg.test_subjects is None else sorted(set(cfg.test_subjects))
+    unknown = sorted(set(test_s) - set(subjects))
+    if unknown or len(test_s) == len(subjects):
+        raise ValueError(f"test subjects {test_s} must be some, not all, of the subjects in {folder}: {subjects}"
+                         + (f" ({unknown} are not there)" if unknown else ""))
+    train_s = [s for s in subjects if s not in test_s]
+    ts = ninapro.load_tasks(folder, subjects=subjects)
+    subj = np.array([int(n.split("/")[0][1:]) for n in ts.task_names])
+    mov = np.array([int(n.split("/")[1][1:]) for n in ts.task_names])
+    train_t = np.flatnonzero(np.isin(subj, train_s) & (mov <= 9))
+    test_t = np.flatnonzero(np.isin(subj, test_s) & (mov > 9))
+    every = np.arange(ts.n_shots)
+    split = {"train_tasks": train_t, "test_tasks": test_t, "train_shots": every, "test_shots": every}
+    return ts, split, {"kinematic_channels": None, "horizon_ms": ts.horizon / ninapro.FS_HZ * 1e3,
+                       "source": "NinaPro DB1 exercise 1",
+                       "scenario": f"subjects {ninapro.subject_label(train_s)} movements 1-9 → subjects "
+                                   f"{ninapro.subject_label(test_s)} movements 10-12",
+                       "train_subjects": train_s, "test_subjects": test_s, "data_dir": str(folder),
+                       "targets": "22 glove sensors (raw units)", "targets_in_rad": False, "sample_hz": 100.0,
+                       "stride_samples": 1}
 
 
 def seeded(x, n):
@@ -183,10 +200,13 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
     if kin is not None:
         final |= _baselines(ts, split, pools, norm, st, key, kin, mc)
     maml_before = _pick(histories["maml"][-1], "before")
+    before = {"maml": maml_before, "pooled+fine-tune": final["pooled (standalone)"]}
+    if "maml_kinematics" in histories:
+        before["maml, kinematics only"] = _pick(histories["maml_kinematics"][-1], "before")
     meta_params = jax.tree.map(lambda a: a[0], states["maml"].params)
     adapted, timing = _adapt_and_time(maml, dec, meta_params, ts, split, st, key)
     results = {"meta": meta, "config": description, "final": final, "maml_before_adaptation": maml_before,
-               "timing": timing, "histories": histories}
+               "adaptation": adaptation_effects(final, before), "timing": timing, "histories": histories}
     if "maml, kinematics only" in final:
         results["headline"] = paired(final["maml"], final["maml, kinematics only"], "maml", "maml, kinematics only")
     _write_json(out / "results.json", results)
@@ -251,15 +271,33 @@ def _baselines(ts, split, pools, norm, st, key, channels, mc) -> dict:
 
 
 def paired(a: dict, b: dict, name_a: str, name_b: str) -> dict:
-    """Wilcoxon signed-rank test of a's against b's per-test-task loss (each task's mean over seeds)."""
+    """a's against b's per-test-task loss (each task's mean over seeds), paired over test tasks: Wilcoxon
+    signed-rank (the headline's test) and the paired t-test (the study's), two-sided; p = 1 when no task differs."""
     import scipy.stats
 
     x, y = (np.asarray(r["per_task"], float).mean(0) for r in (a, b))  # (S, n_test) → (n_test,)
-    test = scipy.stats.wilcoxon(x, y)
-    better = name_a if np.median(x - y) < 0 else name_b
-    return {"a": name_a, "b": name_b, "n_tasks": len(x), "median_difference": float(np.median(x - y)),
-            "tasks_a_better": int(np.sum(x < y)), "wilcoxon_statistic": float(test.statistic),
-            "p_value": float(test.pvalue), "better": better}
+    same = bool(np.all(x == y))
+    w = (np.nan, 1.0) if same else scipy.stats.wilcoxon(x, y)
+    t = (np.nan, 1.0) if same else scipy.stats.ttest_rel(x, y)
+    better = "neither" if same else name_a if np.median(x - y) < 0 else name_b
+    return {"a": name_a, "b": name_b, "n_tasks": len(x), "mean_a": float(x.mean()), "mean_b": float(y.mean()),
+            "median_difference": float(np.median(x - y)), "tasks_a_better": int(np.sum(x < y)),
+            "wilcoxon_statistic": float(w[0]), "p_value": float(w[1]), "t_statistic": float(t[0]),
+            "t_p_value": float(t[1]), "better": better}
+
+
+def adaptation_effects(final: dict, before: dict) -> dict:
+    """For every adapted learner, its query loss after adaptation against before (`paired`, a = after)."""
+    return {name: paired(final[name], b, "after", "before") for name, b in before.items() if name in final}
+
+
+def _format_adaptation(effects: dict) -> list[str]:
+    rows = ["| learner | loss before | loss after | tasks improved | Wilcoxon p | paired t p |",
+            "|---|---|---|---|---|---|"]
+    for name, e in effects.items():
+        rows.append(f"| {name} | {e['mean_b']:.3g} | {e['mean_a']:.3g} | {e['tasks_a_better']} of {e['n_tasks']} | "
+                    f"{e['p_value']:.3g} | {e['t_p_value']:.3g} |")
+    return rows
 
 
 def _one_shot(ts, split, st, key, maml):
@@ -333,6 +371,10 @@ def format_summary(results: dict) -> str:
                      f"**{h['better']}** is better; {h['a']} beats {h['b']} on {h['tasks_a_better']} of "
                      f"{h['n_tasks']} test tasks, median difference {h['median_difference']:+.3g}, Wilcoxon "
                      f"signed-rank p = {h['p_value']:.3g}.")
+    if results.get("adaptation"):
+        lines += ["", "What adaptation does (test-task query loss before → after, paired over test tasks; "
+                  "pooled+fine-tune's before is the standalone model):", "", *_format_adaptation(results["adaptation"]),
+                  ""]
     lines.append(f"Adaptation ({results['config']['maml']['inner_steps']} inner steps on {t['support_windows']} "
                  f"windows of one shot): {t['adaptation_ms']:.1f} ms; single-window inference: "
                  f"{t['inference_ms']:.2f} ms ({t['device']}).")

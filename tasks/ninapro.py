@@ -37,6 +37,28 @@ def subject_files(folder: str | pathlib.Path = DEFAULT_DIR) -> dict[int, pathlib
     return dict(sorted(files.items()))
 
 
+def default_test_subjects(subjects: list[int]) -> list[int]:
+    """The highest-numbered third of `subjects` (at least one, at least one left to train on)."""
+    subjects = sorted(subjects)
+    if len(subjects) < 2:
+        raise ValueError(f"a subject split needs at least 2 subjects, the folder holds {subjects}")
+    n = min(len(subjects) - 1, max(1, round(len(subjects) / 3)))
+    return subjects[-n:]
+
+
+def subject_label(subjects) -> str:
+    """'S1–S4, S7–S10' for [1, 2, 3, 4, 7, 8, 9, 10]: consecutive numbers as ranges."""
+    runs, out = [], []
+    for s in sorted(subjects):
+        if runs and s == runs[-1][1] + 1:
+            runs[-1][1] = s
+        else:
+            runs.append([s, s])
+    for a, b in runs:
+        out.append(f"S{a}" if a == b else f"S{a}–S{b}" if b > a + 1 else f"S{a}, S{b}")
+    return ", ".join(out)
+
+
 def load_subject(path: str | pathlib.Path) -> dict[str, np.ndarray]:
     """emg (N, 10) float32, glove (N, 22) float32, restimulus (N,), rerepetition (N,) int."""
     d = scipy.io.loadmat(path)

@@ -36,10 +36,16 @@ def test_writes_results_plots_checkpoints_and_export(run_dir):
     h = r["headline"]
     assert h["n_tasks"] == 14 and 0 <= h["p_value"] <= 1 and h["better"] in ("maml", "maml, kinematics only")
     assert [h["epoch"] for h in r["histories"]["maml"]] == [2, 4]
+    a = r["adaptation"]  # every adapted learner: loss before against after, paired over the test tasks
+    assert set(a) == {"maml", "pooled+fine-tune", "maml, kinematics only"}
+    assert all(e["n_tasks"] == 14 and 0 <= e["p_value"] <= 1 and 0 <= e["tasks_a_better"] <= 14 for e in a.values())
+    np.testing.assert_allclose(a["maml"]["mean_b"], np.mean(r["maml_before_adaptation"]["per_task"]), rtol=1e-6)
+    np.testing.assert_allclose(a["pooled+fine-tune"]["mean_b"], np.mean(r["final"]["pooled (standalone)"]["per_task"]),
+                               rtol=1e-6)
     assert r["timing"]["adaptation_ms"] > 0 and r["timing"]["inference_ms"] > 0
     summary = (run_dir / "summary.md").read_text()
     assert "query MSE (z-scored targets²)" in summary and "RMSE (deg)" in summary and "Wilcoxon" in summary
-    assert "80.5 ms ahead" in summary
+    assert "80.5 ms ahead" in summary and "What adaptation does" in summary
     for f in ("curves.png", "prediction.png"):
         assert (run_dir / f).stat().st_size > 10_000
     assert sorted(p.name for p in (run_dir / "checkpoints" / "maml").iterdir() if p.name.isdigit()) == ["2", "4"]
@@ -66,6 +72,14 @@ def test_rerun_resumes_from_checkpoints_without_retraining(run_dir):
     personalize.run(TINY, run_dir, log=lambda *a: None)
     after = json.loads((run_dir / "results.json").read_text())
     assert after["histories"] == before["histories"] and after["final"] == before["final"]
+
+
+def test_paired_comparison_of_identical_losses_is_no_difference_not_an_error():
+    r = {"per_task": [[0.5, 0.7, 0.2]]}
+    e = personalize.paired(r, r, "after", "before")
+    assert e["p_value"] == e["t_p_value"] == 1.0 and e["better"] == "neither" and e["tasks_a_better"] == 0
+    lower = {"per_task": [[0.4, 0.6, 0.1]]}
+    assert personalize.paired(lower, r, "after", "before")["better"] == "after"
 
 
 def test_cli_rejects_unknown_decoder_and_bad_seeds(capsys):
