@@ -152,9 +152,10 @@ def cmd_personalize(args: argparse.Namespace) -> int:
     cfg = dataclasses.replace(cfg, decoder=decoder, maml=maml,
                               seeds=args.seeds if args.seeds is not None else cfg.seeds, devices=args.devices,
                               horizon_ms=args.horizon_ms, prior=args.prior, data_dir=args.data_dir,
-                              test_subjects=tuple(args.test_subjects) if args.test_subjects else None)
-    if (args.data_dir or args.test_subjects) and cfg.data != "ninapro":
-        raise ValueError("--data-dir and --test-subjects apply to --data ninapro")
+                              test_subjects=tuple(args.test_subjects) if args.test_subjects else None,
+                              calibrate=not args.no_calibration)
+    if (args.data_dir or args.test_subjects or args.no_calibration) and cfg.data != "ninapro":
+        raise ValueError("--data-dir, --test-subjects and --no-calibration apply to --data ninapro")
     if cfg.seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {cfg.seeds}")
     if cfg.horizon_ms is not None and not cfg.horizon_ms > 0:
@@ -425,6 +426,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "(default: ../shared/data/ninapro_db1_e1)")
     pz.add_argument("--test-subjects", type=_csv(int), help="--data ninapro: comma-separated subject numbers to "
                     "personalise to, never meta-trained on (default: the highest-numbered third of the folder's)")
+    pz.add_argument("--no-calibration", action="store_true", help="--data ninapro: raw glove targets (default: "
+                    "relative to each subject's rest posture before the first movement, for every learner)")
     pz.add_argument("--full", action="store_true", help="the study's scale: 4000 epochs, 5 seeds, ≈21 s repetitions")
     pz.add_argument("--decoder", default="attention", help="attention (default), bilstm, cnn_bilstm or ibpa")
     pz.add_argument("--epochs", type=int, help="outer epochs (default 100; 4000 with --full)")

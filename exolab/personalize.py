@@ -49,6 +49,7 @@ class PersonalizeConfig:
     data: str = "synthetic"  # or "ninapro"
     data_dir: str | None = None  # ninapro: the folder of S<n>_A1_E1.mat files (None: ../shared/data's)
     test_subjects: tuple[int, ...] | None = None  # ninapro: None = the highest-numbered third of the folder's
+    calibrate: bool = True  # ninapro: targets relative to each subject's rest posture (tasks.ninapro), all learners
     full: bool = False
     small_data: bool = False  # the quick simulated dataset (tests, notebook)
     decoder: str = "attention_cnn_lstm"
@@ -105,7 +106,7 @@ def _ninapro_data(cfg: PersonalizeConfig):
         raise ValueError(f"test subjects {test_s} must be some, not all, of the subjects in {folder}: {subjects}"
                          + (f" ({unknown} are not there)" if unknown else ""))
     train_s = [s for s in subjects if s not in test_s]
-    ts = ninapro.load_tasks(folder, subjects=subjects)
+    ts = ninapro.load_tasks(folder, subjects=subjects, calibrate=cfg.calibrate)
     subj = np.array([int(n.split("/")[0][1:]) for n in ts.task_names])
     mov = np.array([int(n.split("/")[1][1:]) for n in ts.task_names])
     train_t = np.flatnonzero(np.isin(subj, train_s) & (mov <= 9))
@@ -117,7 +118,9 @@ def _ninapro_data(cfg: PersonalizeConfig):
                        "scenario": f"subjects {ninapro.subject_label(train_s)} movements 1-9 → subjects "
                                    f"{ninapro.subject_label(test_s)} movements 10-12",
                        "train_subjects": train_s, "test_subjects": test_s, "data_dir": str(folder),
-                       "targets": "22 glove sensors (raw units)", "targets_in_rad": False, "sample_hz": 100.0,
+                       "targets": "22 glove sensors (raw units" + (", relative to the subject's rest posture)"
+                                                                    if cfg.calibrate else ")"),
+                       "targets_in_rad": False, "sample_hz": 100.0,
                        "stride_samples": 1}
 
 

@@ -6,6 +6,12 @@ units; `restimulus` (relabelled movement 0..12, 0 = rest) and `rerepetition`
 (1..10). 13 subjects × 12 movements = 156 tasks with 10 shots. The inputs are
 the 10 EMG channels; the targets are the glove joints (all 22 by default, or a
 subset by index). At 100 Hz a 250 ms window is 25 samples.
+
+Calibration (`calibrate=True`): each subject's glove reading at rest before the
+first movement (the recording's opening rest, part of no task) is subtracted from
+that subject's targets, as a calibration pose at donning would be: the raw
+CyberGlove units differ between subjects by offsets as large as a movement's
+range. It uses no repetition of any task, so no query data.
 """
 
 from __future__ import annotations
@@ -87,6 +93,16 @@ def load_subject(path: str | pathlib.Path) -> dict[str, np.ndarray]:
     return out
 
 
+def rest_posture(rec: dict[str, np.ndarray]) -> np.ndarray:
+    """(22,) mean glove reading over the opening rest (the samples before the first movement)."""
+    moving = np.flatnonzero(rec["restimulus"] > 0)
+    first = int(moving[0]) if moving.size else 0
+    if first < 10:
+        raise ValueError(f"the recording opens with {first} rest samples before the first movement; calibration "
+                         "needs at least 10 (0.1 s): pass calibrate=False")
+    return rec["glove"][:first].mean(0)
+
+
 def segments(rec: dict[str, np.ndarray], movement: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """The 10 repetitions of `movement` as (emg (L, 10), glove (L, 22)) pairs, in repetition order."""
     out = []
@@ -101,8 +117,9 @@ def segments(rec: dict[str, np.ndarray], movement: int) -> list[tuple[np.ndarray
 
 def load_tasks(folder: str | pathlib.Path = DEFAULT_DIR, subjects: list[int] | None = None,
                movements: list[int] | None = None, glove_channels: list[int] | None = None,
-               window: int = 25, horizon: int = 10) -> TaskSet:
-    """TaskSet of subject × movement tasks (task name 'S<subject>/M<movement>'), 10 shots each."""
+               window: int = 25, horizon: int = 10, calibrate: bool = False) -> TaskSet:
+    """TaskSet of subject × movement tasks (task name 'S<subject>/M<movement>'), 10 shots each; calibrate:
+    targets relative to each subject's rest posture (`rest_posture`)."""
     files = subject_files(folder)
     subjects = list(files) if subjects is None else subjects
     unknown = sorted(set(subjects) - set(files))
@@ -112,6 +129,8 @@ def load_tasks(folder: str | pathlib.Path = DEFAULT_DIR, subjects: list[int] | N
     streams, names = [], []
     for s in subjects:
         rec = load_subject(files[s])
+        if calibrate:
+            rec["glove"] = rec["glove"] - rest_posture(rec)
         for mv in movements:
             segs = segments(rec, mv)
             if glove_channels is not None:

@@ -10,15 +10,16 @@ from tasks import ninapro
 
 
 def _write_subject(path, seed):
-    """A small DB1-shaped exercise-1 file: 12 movements × 10 repetitions of 40 samples, rest between."""
+    """A small DB1-shaped exercise-1 file: an opening rest, 12 movements × 10 repetitions of 40 samples, rest
+    between; the glove's offset differs by subject."""
     rng = np.random.default_rng(seed)
-    stim, rep = [], []
+    stim, rep = [0] * 50, [0] * 50
     for mv in range(1, 13):
         for r in range(1, 11):
             stim += [mv] * 40 + [0] * 10
             rep += [r] * 40 + [0] * 10
     n = len(stim)
-    scipy.io.savemat(path, {"emg": rng.random((n, 10)), "glove": rng.normal(size=(n, 22)),
+    scipy.io.savemat(path, {"emg": rng.random((n, 10)), "glove": rng.normal(size=(n, 22)) + 10 * seed,
                             "restimulus": np.array(stim)[:, None], "rerepetition": np.array(rep)[:, None]})
 
 
@@ -51,6 +52,24 @@ def test_any_folder_splits_by_subject_and_the_summary_names_the_test_subjects(fo
         assert mov(split["train_tasks"]) == set(range(1, 10)) and mov(split["test_tasks"]) == {10, 11, 12}
         assert len(split["test_tasks"]) == 3 * len(expect)
         assert ninapro.subject_label(expect) in meta["scenario"].split("→")[1]
+
+
+def test_calibration_subtracts_each_subjects_opening_rest_posture_and_nothing_else(folder, tmp_path):
+    raw, cal = (ninapro.load_tasks(folder, subjects=[2, 11], calibrate=c) for c in (False, True))
+    lengths = np.asarray(raw.lengths)
+    for i, s in enumerate((2, 11)):
+        rest = ninapro.load_subject(folder / f"S{s}_A1_E1.mat")["glove"][:50].mean(0)
+        for t in range(12 * i, 12 * i + 12):
+            for k in range(raw.n_shots):
+                n = lengths[t, k]
+                d = np.asarray(raw.targets[t, k, :n]) - np.asarray(cal.targets[t, k, :n])
+                np.testing.assert_allclose(d, np.broadcast_to(rest, d.shape), atol=1e-4)
+    np.testing.assert_array_equal(raw.signals, cal.signals)  # the EMG is untouched
+    _write_subject(tmp_path / "S1_A1_E1.mat", 1)
+    rec = ninapro.load_subject(tmp_path / "S1_A1_E1.mat")
+    rec["restimulus"][:45] = 1  # moving from the first sample: nothing to calibrate on
+    with pytest.raises(ValueError, match="calibrate=False"):
+        ninapro.rest_posture(rec)
 
 
 def test_bad_test_subjects_and_empty_folders_are_clear_errors(folder, tmp_path, capsys):
