@@ -122,3 +122,30 @@ def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: i
         if progress is not None:
             progress(done, epochs, record)
     return state, history
+
+
+def training_curve(history: list[dict], key: str = "train/query_loss") -> np.ndarray:
+    """The history records' `key` as an array (..., R): leading axes as each record's (seeds S, or S × C for a
+    grid), R records in order."""
+    return np.moveaxis(np.asarray([r[key] for r in history], float), 0, -1)
+
+
+def stability(curve, factor: float = 2.0) -> dict:
+    """Issue 38's criterion, stated before the 4000-epoch runs: meta-training is stable when no seed's training
+    query loss at the end is above `factor` (2) times its minimum along the way.
+
+    curve: (..., R) training query loss of R records per seed (`training_curve(history)`; each record's value is
+    the mean over the epochs since the previous one), or (R,) for one seed. A non-finite final loss is unstable.
+    Returns {"stable": bool (every seed), "per_seed", "final", "min", "ratio" (final / min): lists shaped like
+    the leading axes, "factor"}.
+    """
+    c = np.asarray(curve, float)
+    if c.ndim == 0 or c.shape[-1] == 0:
+        raise ValueError(f"stability needs at least one record per seed, got a curve of shape {c.shape}")
+    final = c[..., -1]
+    low = np.min(np.where(np.isfinite(c), c, np.inf), axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = final / low
+    ok = np.isfinite(final) & (final <= factor * low)
+    return {"stable": bool(ok.all()), "per_seed": ok.tolist(), "final": final.tolist(), "min": low.tolist(),
+            "ratio": ratio.tolist(), "factor": factor}
