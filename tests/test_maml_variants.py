@@ -214,3 +214,23 @@ def test_each_variant_learns_to_adapt_to_unseen_sinusoids(ts, variant):
     var = float(np.var(np.asarray(ts.targets[30:])))
     # unseen tasks: 3 inner steps on 10 points must take the meta-model well below the targets' variance
     assert after < 0.6 * before and after < 0.3 * var, (before, after, var)
+
+
+def test_learned_rates_are_checkpointed_and_a_resumed_run_equals_an_uninterrupted_one(ts, tmp_path):
+    from learners.checkpoint import Checkpointer
+
+    cfg = dataclasses.replace(CFG, inner_lr_mode="per_param", rates_outer_lr=0.05)
+    maml = make_maml(cfg, mlp)
+    pools, norm = _pools(ts)
+    keys = jax.random.PRNGKey(7)[None]
+    p0 = jax.vmap(lambda k: mlp_init(k, 8))(keys)
+    ev = make_evaluator(maml, ts, pools, norm, jax.random.PRNGKey(9), targets_in_rad=False)
+    kw = dict(eval_every=2, evaluate=ev, description={"run": "meta-sgd"})
+    full, h_full = train(maml, p0, ts, pools, norm, keys, epochs=4, **kw)
+    ck = Checkpointer(tmp_path / "ck", every=2)
+    train(maml, p0, ts, pools, norm, keys, epochs=2, checkpointer=ck, **kw)
+    resumed, h_res = train(maml, p0, ts, pools, norm, keys, epochs=4, checkpointer=ck, **kw)
+    ck.close()
+    assert not np.allclose(full.params["log_inner_lr"]["w2"], np.log(cfg.inner_lr))
+    _close(resumed.params, full.params, rtol=1e-6)
+    assert h_res[-1]["test/after"] == pytest.approx(h_full[-1]["test/after"], rel=1e-5)
