@@ -1,13 +1,20 @@
 """`exolab bci`: motor-imagery decoding evaluated within- and cross-subject, then the EEG-driven robot demo.
 
-Data: BCI Competition IV 2a from `--data DIR` (see `tasks.eeg.DATA_HELP`), or the embedded synthetic
-generator (`tasks.eeg_synth`). Trials are band-passed and notched per window (`tasks.eeg_preprocess`);
-each fold is standardised with its own training trials. For every protocol × decoder × optimiser ×
+Data: `--data DIR` holding BCI Competition IV 2a (see `tasks.eeg.DATA_HELP`) or PhysioNet EEGMMIDB
+(`S###R##.edf`, see `tasks.eegmmidb`), or the embedded synthetic generator (`tasks.eeg_synth`). Trials are
+band-passed and notched per window, zero-phase (`tasks.eeg_preprocess`); each fold is standardised with its
+own training trials. The field's baselines and permutation chance run first on every protocol
+(`exolab.bci_baselines`); `--decoders none` runs only them. For every protocol × decoder × optimiser ×
 learning rate: training curves, best-on-validation parameters, test accuracy / macro F1 / Cohen's κ per
 fold, confusion matrix; McNemar's test on the same test trials between every pair of decoders trained alike
 and every pair of optimiser/lr settings of one decoder.
 
-Writes to `out`: results.csv (one row per fold), results.md (mean ± SD over folds), mcnemar.md,
+Protocols: within (BCI IV 2a: session T → E; EEGMMIDB: runs 4–10 → 12, 14), cross (leave-one-subject-out,
+validation on another subject), cv5 (MOABB's 5-fold CV over a subject's trials), and the study's own,
+labelled: study_within (80/20 trial split per subject, test = validation; the study reports the best
+subject) and study_pooled (all but the last subject pooled 80/20, plus that subject held out).
+
+Writes to `out`: baselines.md/.csv/.json, results.csv (one row per fold), results.md (mean ± SD over folds), mcnemar.md,
 summary.json, curves_<protocol>.png, confusion_<protocol>.png, and (with the demo) demo_path.png,
 demo.json. Checkpoints under out/checkpoints make a rerun resume (a finished configuration is not
 retrained).
@@ -36,15 +43,31 @@ from tasks import eeg as EEG
 from tasks import eeg_preprocess as PP
 from tasks import eeg_splits as SP
 from tasks import eeg_synth
+from tasks import eegmmidb as EMI
 
-PROTOCOLS = ("within", "cross")
+PROTOCOLS = ("within", "cross", "cv5", *SP.STUDY_PROTOCOLS)
 WINDOWS = {"full": EEG.WINDOW_FULL_S, "mi": EEG.WINDOW_MI_S}
 
 
 @dataclasses.dataclass(frozen=True)
+class Source:
+    """What the loaded trials are: a name for tables, sampling rate, line frequency, electrode graph."""
+
+    name: str
+    fs: float
+    line_hz: float
+    adjacency: np.ndarray
+    by_run: bool  # within-subject splits by run (EEGMMIDB) rather than by session
+
+
+@dataclasses.dataclass(frozen=True)
 class BCIJob:
-    data: str | None = None  # folder of BCI IV 2a files; None = synthetic
-    subjects: int = 9
+    data: str | None = None  # folder of BCI IV 2a or EEGMMIDB files; None = synthetic
+    subjects: int | None = None  # the first N subjects; None = 9 (BCI IV 2a, synthetic) or all in the folder
+    channels: str = "2a"  # EEGMMIDB: "2a" = BCI IV 2a's 22 electrodes, "all" = the 64
+    fs: float | None = None  # EEGMMIDB: resample to this rate (e.g. 250, BCI IV 2a's); None = 160 Hz
+    baselines: bool = True
+    n_perm: int = 100
     window: str = "full"  # "full" = the study's 6 s from trial start, "mi" = 2–6 s
     decoders: tuple[str, ...] = DECODERS
     protocols: tuple[str, ...] = PROTOCOLS
@@ -60,7 +83,7 @@ class BCIJob:
     demo_trials: int = 12
 
     def __post_init__(self):
-        bad = [d for d in self.decoders if d not in DECODERS]
+        bad = [d for d in self.decoders if d not in DECODERS]  # an empty tuple: baselines only
         if bad:
             raise ValueError(f"unknown decoder(s) {bad}; choose from {', '.join(DECODERS)}")
         bad = [p for p in self.protocols if p not in PROTOCOLS]
@@ -68,31 +91,51 @@ class BCIJob:
             raise ValueError(f"unknown protocol(s) {bad}; choose from {', '.join(PROTOCOLS)}")
         if self.window not in WINDOWS:
             raise ValueError(f"window must be one of {tuple(WINDOWS)}, got {self.window!r}")
-        if not 1 <= self.subjects <= 9:
-            raise ValueError(f"subjects must be 1..9 (the dataset has 9), got {self.subjects}")
-        if "cross" in self.protocols and self.subjects < 3:
+        if self.subjects is not None and self.subjects < 1:
+            raise ValueError(f"subjects must be ≥ 1, got {self.subjects}")
+        if (self.subjects or 0) > 9 and not (self.data and EMI.is_eegmmidb(self.data)):
+            raise ValueError(f"subjects must be 1..9 (BCI IV 2a has 9), got {self.subjects}")
+        if "cross" in self.protocols and self.subjects is not None and self.subjects < 3:
             raise ValueError("the cross-subject protocol needs ≥ 3 subjects (train, validation, test)")
+        if self.channels not in ("2a", "all"):
+            raise ValueError(f"channels must be '2a' or 'all', got {self.channels!r}")
         for o in self.optimizers:
             ET.TrainConfig(optimizer=o)  # validates
 
 
-def load_trials(job: BCIJob, progress: bool = True) -> EEG.Trials:
-    """All sessions of subjects 1..job.subjects, cut to the job's window (µV, unfiltered)."""
+def load_trials(job: BCIJob, progress: bool = True) -> tuple[EEG.Trials, Source]:
+    """The job's trials (µV, unfiltered) and what they are. EEGMMIDB: cue onset to + 4 s, imagery runs."""
+    if job.data and EMI.is_eegmmidb(job.data):
+        ids = EMI.subject_ids(job.data)[: job.subjects]
+        t = EMI.load(job.data, ids, channels=job.channels, fs=job.fs)
+        names = EEG.EEG_CHANNELS if job.channels == "2a" else EMI.read_run(
+            EMI.files(job.data)[ids[0], EMI.IMAGERY_RUNS[0]], "all").ch_names
+        return t, Source(f"EEGMMIDB ({job.data}, {len(ids)} subjects, {job.channels} channels)",
+                         job.fs or EMI.FS_HZ, EMI.LINE_HZ, EEG.adjacency() if job.channels == "2a"
+                         else EMI.adjacency(names), by_run=True)
     parts = []
-    todo = [(s, ss) for s in range(1, job.subjects + 1) for ss in (0, 1)]
+    n = job.subjects or 9
+    todo = [(s, ss) for s in range(1, n + 1) for ss in (0, 1)]
     for s, ss in tqdm(todo, desc="EEG sessions", disable=not progress, leave=False):
         rec = (EEG.load_bciiv2a(job.data, s, ss) if job.data else eeg_synth.recording(job.seed, s, ss))
         parts.append(EEG.trials(rec, WINDOWS[job.window], exclude_rejected=job.exclude_rejected))
-    return EEG.Trials.concat(parts)
+    name = f"BCI IV 2a ({job.data})" if job.data else f"the synthetic generator (seed {job.seed})"
+    return EEG.Trials.concat(parts), Source(name, EEG.FS_HZ, PP.NOTCH_HZ, EEG.adjacency(), by_run=False)
 
 
-def folds_for(protocol: str, t: EEG.Trials, seed: int) -> list[SP.Fold]:
-    folds = SP.within_subject(t, seed=seed) if protocol == "within" else SP.leave_one_subject_out(t)
-    SP.check_no_leakage(t, folds, cross_subject=protocol == "cross")
+def folds_for(protocol: str, t: EEG.Trials, seed: int, by_run: bool = False) -> list[SP.Fold]:
+    """The protocol's folds; the leakage-proof ones are checked (`SP.check_no_leakage`), the study's are not
+    (their test trials are their validation trials by design)."""
+    within = SP.within_subject_by_run if by_run else SP.within_subject
+    make = {"within": within, "cross": SP.leave_one_subject_out, "cv5": SP.five_fold,
+            "study_within": SP.study_within, "study_pooled": SP.study_pooled}[protocol]
+    folds = make(t) if protocol == "cross" else make(t, seed=seed)
+    if protocol not in SP.STUDY_PROTOCOLS:
+        SP.check_no_leakage(t, folds, cross_subject=protocol == "cross", by_run=by_run and protocol == "within")
     return folds
 
 
-def _write_csv(path: pathlib.Path, rows: list[dict]) -> None:
+def write_csv(path: pathlib.Path, rows: list[dict]) -> None:
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(rows[0]))
     w.writeheader()
@@ -101,8 +144,10 @@ def _write_csv(path: pathlib.Path, rows: list[dict]) -> None:
 
 
 def results_table(rows: list[dict], source: str) -> str:
-    lines = [f"Test-set metrics on {source}, mean ± SD over folds (within: one fold per subject, train/val on "
-             "session T, test on session E; cross: leave-one-subject-out). Chance = 25 %, κ = 0.", "",
+    lines = [f"Test-set metrics on {source}, mean ± SD over folds (within: one fold per subject, trained and "
+             "validated on the earlier session or runs, tested on the later; cross: leave-one-subject-out; cv5: "
+             "5-fold CV over a subject's trials; study_*: the study's protocols, test = validation trials). "
+             "Chance = 25 %, κ = 0; the baselines and permutation chance are in baselines.md.", "",
              "| protocol | decoder | optimiser | lr | accuracy (%) | macro F1 | κ | best epoch |",
              "|---|---|---|---|---|---|---|---|"]
     key = lambda r: (r["protocol"], r["decoder"], r["optimizer"], r["lr"])  # noqa: E731
@@ -120,13 +165,14 @@ def _label(decoder: str, opt: str, lr: float) -> str:
 
 
 def mcnemar_table(preds: dict, y_test: dict) -> tuple[str, list[dict]]:
-    """McNemar's exact test on a protocol's pooled test trials between every pair of runs that differ in one
+    """McNemar's test (χ² with continuity correction, and the exact binomial p) on a protocol's pooled test
+    trials between every pair of runs that differ in one
     respect: two decoders trained the same way, or one decoder trained with two optimiser/lr settings.
 
     preds: {(protocol, decoder, optimiser, lr): (n_test,) predicted classes}; y_test: {protocol: (n_test,)}.
     """
-    out, lines = [], ["| protocol | A | B | A right, B wrong | A wrong, B right | p (exact) |",
-                      "|---|---|---|---|---|---|"]
+    out, lines = [], ["| protocol | A | B | A right, B wrong | A wrong, B right | χ² (corrected) | p (χ²) | "
+                      "p (exact) |", "|---|---|---|---|---|---|---|---|"]
     for p in sorted({k[0] for k in preds}):
         runs = sorted(k[1:] for k in preds if k[0] == p)
         for a, b in itertools.combinations(runs, 2):
@@ -135,7 +181,8 @@ def mcnemar_table(preds: dict, y_test: dict) -> tuple[str, list[dict]]:
             r = CM.mcnemar(y_test[p], preds[(p, *a)], preds[(p, *b)])
             out.append({"protocol": p, "a": dict(zip(("decoder", "optimizer", "lr"), a, strict=True)),
                         "b": dict(zip(("decoder", "optimizer", "lr"), b, strict=True)), **r})
-            lines.append(f"| {p} | {_label(*a)} | {_label(*b)} | {r['a_only']} | {r['b_only']} | {r['p']:.3g} |")
+            lines.append(f"| {p} | {_label(*a)} | {_label(*b)} | {r['a_only']} | {r['b_only']} | "
+                         f"{r['chi2']:.2f} | {r['p_chi2']:.3g} | {r['p']:.3g} |")
     return "\n".join(lines) + "\n", out
 
 
@@ -144,15 +191,22 @@ def run(job: BCIJob, out: pathlib.Path, progress: bool = True) -> dict:
 
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    t = load_trials(job, progress)
-    x = PP.filter_trials(t.x)
-    source = f"BCI IV 2a ({job.data})" if job.data else f"the synthetic generator (seed {job.seed})"
-    print(f"{len(t)} trials ({job.subjects} subjects × 2 sessions, rejected trials "
-          f"{'excluded' if job.exclude_rejected else 'kept'}), window {WINDOWS[job.window]} s, {source}")
+    t, src = load_trials(job, progress)
+    print(f"{len(t)} trials of {len(np.unique(t.subject))} subjects from {src.name}"
+          + ("" if src.by_run else f", rejected trials {'excluded' if job.exclude_rejected else 'kept'}, "
+             f"window {WINDOWS[job.window]} s"))
+    protocol_folds = {p: folds_for(p, t, job.seed, src.by_run) for p in job.protocols}
+    if job.baselines:
+        from exolab import bci_baselines
+
+        bci_baselines.run(t, src.fs, protocol_folds, out, job.n_perm, job.seed)
+        print("baselines:\n" + (out / "baselines.md").read_text())
+    x = PP.filter_trials(t.x, fs=src.fs, notch=src.line_hz)
+    source = src.name
     rows, preds, y_test, fitted_all, confusions = [], {}, {}, {}, {}
     key = jax.random.PRNGKey(job.seed)
-    for protocol in job.protocols:
-        folds = folds_for(protocol, t, job.seed)
+    for protocol in job.protocols if job.decoders else ():
+        folds = protocol_folds[protocol]
         st = SP.stack(folds, job.batch)
         test_idx = np.concatenate([f.test for f in folds])
         y_test[protocol] = t.y[test_idx]
@@ -161,7 +215,7 @@ def run(job: BCIJob, out: pathlib.Path, progress: bool = True) -> dict:
             tag = f"{protocol}_{name}_{opt}_{lr:g}"
             fitted = ET.fit(name, x, t.y, st, cfg, jax.random.fold_in(key, zlib.crc32(tag.encode()) % 2**31),
                             fold_mode=job.fold_mode, epoch_mode=job.epoch_mode,
-                            checkpoint_dir=out / "checkpoints" / tag, progress=progress, adjacency=EEG.adjacency())
+                            checkpoint_dir=out / "checkpoints" / tag, progress=progress, adjacency=src.adjacency)
             pred = ET.predict(fitted, x, st["test"], cfg)
             pooled = []
             for i, f in enumerate(folds):
@@ -175,12 +229,12 @@ def run(job: BCIJob, out: pathlib.Path, progress: bool = True) -> dict:
             fitted_all[(protocol, name, opt, lr)] = (fitted, cfg, folds)
             acc = np.mean([r["accuracy"] for r in rows[-len(folds):]])
             print(f"  {protocol:6s} {name:8s} {opt:5s} lr={lr:g}: test accuracy {100 * acc:.1f} %")
-            _write_csv(out / "results.csv", rows)  # after every configuration: a long sweep shows progress
+            write_csv(out / "results.csv", rows)  # after every configuration: a long sweep shows progress
             atomic_write(out / "results.md", results_table(rows, source).encode())
     table = results_table(rows, source)
     mc_md, mc_rows = mcnemar_table(preds, y_test)
     atomic_write(out / "mcnemar.md", mc_md.encode())
-    for protocol in job.protocols:
+    for protocol in job.protocols if rows else ():
         sel = {k[1:]: v for k, v in fitted_all.items() if k[0] == protocol}
         bci_plots.curves(out / f"curves_{protocol}.png", {k: v[0].curves for k, v in sel.items()}, protocol)
         bci_plots.confusions(out / f"confusion_{protocol}.png",
@@ -188,7 +242,7 @@ def run(job: BCIJob, out: pathlib.Path, progress: bool = True) -> dict:
     summary = {"job": dataclasses.asdict(job), "n_trials": len(t), "results": rows, "mcnemar": mc_rows,
                "confusion": {"/".join(map(str, k)): v for k, v in confusions.items()}}
     print("\n" + table + "\nMcNemar's test (pooled test trials):\n" + mc_md)
-    if job.demo:
+    if job.demo and rows and not src.by_run:  # the demo's window decoder filters 250 Hz, 50 Hz-notched windows
         from exolab import bci_demo
 
         protocol = "within" if "within" in job.protocols else job.protocols[0]

@@ -288,7 +288,8 @@ def cmd_bci(args: argparse.Namespace) -> int:
     from exolab import bci
 
     job = bci.BCIJob(
-        data=args.data, subjects=args.subjects, window=args.window, decoders=tuple(args.decoders),
+        data=args.data, subjects=args.subjects, channels=args.channels, fs=args.fs, baselines=not args.no_baselines,
+        n_perm=args.permutations, window=args.window, decoders=tuple(d for d in args.decoders if d != "none"),
         protocols=tuple(args.protocols), optimizers=tuple(args.optimizers), lrs=tuple(args.lrs),
         epochs=args.epochs, batch=args.batch, exclude_rejected=not args.keep_rejected, seed=args.seed,
         demo=not args.no_demo, fold_mode=args.fold_mode, epoch_mode=args.epoch_mode)
@@ -551,8 +552,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser(
         "bci",
         help="EEG motor imagery: three decoders within- and cross-subject, then the EEG-driven robot demo",
-        description="Motor-imagery decoding on BCI Competition IV 2a (--data) or the embedded synthetic "
-        "generator: EEGNetv4, ASTGCN and the study's CNN-LSTM, trained with Adam/RAdam under cosine annealing "
+        description="Motor-imagery decoding on BCI Competition IV 2a or PhysioNet EEGMMIDB (--data) or the embedded "
+        "synthetic generator: the field's baselines (CSP + LDA, tangent space + logistic regression, permutation "
+        "chance), then EEGNetv4, ASTGCN and the study's CNN-LSTM, trained with Adam/RAdam under cosine annealing "
         "with best-on-validation parameters, evaluated within-subject (train T, test E) and leave-one-subject-out; "
         "accuracy, macro F1, Cohen's kappa, confusion matrices, McNemar's test between decoders and between "
         "optimiser/lr settings. Then the demo: decoded windows become commands (left hand: turn left, right "
@@ -560,15 +562,22 @@ def build_parser() -> argparse.ArgumentParser:
         "diffdrive. Writes results.csv, results.md, mcnemar.md, summary.json and plots to --out; a rerun "
         "resumes from its checkpoints.",
     )
-    b.add_argument("--data", help="folder with A01T.gdf … A09E.gdf (or the .npz port) and A0xE.mat labels; "
-                   "default: the synthetic generator")
-    b.add_argument("--subjects", type=int, default=9, help="subjects 1..N (default: %(default)s)")
+    b.add_argument("--data", help="folder with A01T.gdf … A09E.gdf (or the .npz port) and A0xE.mat labels, or "
+                   "with EEGMMIDB's S###R##.edf (imagery runs 4, 6, 8, 10, 12, 14); default: the synthetic generator")
+    b.add_argument("--subjects", type=int, help="the first N subjects (default: 9, or all in an EEGMMIDB folder)")
+    b.add_argument("--channels", default="2a", choices=("2a", "all"),
+                   help="EEGMMIDB: BCI IV 2a's 22 electrodes or all 64 (default: %(default)s)")
+    b.add_argument("--fs", type=float, help="EEGMMIDB: resample to this rate, e.g. 250 (default: 160 Hz as recorded)")
+    b.add_argument("--no-baselines", action="store_true", help="skip CSP + LDA, TS + LR and permutation chance")
+    b.add_argument("--permutations", type=int, default=100,
+                   help="label permutations for chance level (default: %(default)s; 0: none)")
     b.add_argument("--window", default="full", choices=("full", "mi"),
                    help="full = the study's 6 s from trial start, mi = 2–6 s (default: %(default)s)")
     b.add_argument("--decoders", type=_csv(str), default=["eegnet", "astgcn", "cnn_lstm"],
-                   help="comma-separated (default: eegnet,astgcn,cnn_lstm)")
+                   help="comma-separated (default: eegnet,astgcn,cnn_lstm; none: baselines only)")
     b.add_argument("--protocols", type=_csv(str), default=["within", "cross"],
-                   help="comma-separated: within, cross (default: both)")
+                   help="comma-separated: within, cross, cv5 (MOABB's 5-fold), study_within, study_pooled "
+                   "(the study's; default: within,cross)")
     b.add_argument("--optimizers", type=_csv(str), default=["adam"], help="adam, radam (default: adam)")
     b.add_argument("--lrs", type=_csv(float), default=[1e-3], help="learning rates (default: 1e-3)")
     b.add_argument("--epochs", type=int, default=300, help="epochs per training (default: %(default)s)")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
 
 def confusion(y_true, y_pred, n_classes: int) -> np.ndarray:
@@ -35,12 +34,22 @@ def cohen_kappa(y_true, y_pred, n_classes: int) -> float:
 
 
 def mcnemar(y_true, pred_a, pred_b) -> dict:
-    """Exact McNemar test on the same trials: b = A right & B wrong, c = A wrong & B right; two-sided p."""
+    """McNemar's test on the same trials (statsmodels): b = A right & B wrong, c = A wrong & B right;
+    the χ² statistic with continuity correction, (|b − c| − 1)² / (b + c), and its p, as the study reports,
+    beside the exact two-sided binomial p (the one to trust when b + c is small)."""
+    from statsmodels.stats.contingency_tables import mcnemar as sm_mcnemar
+
     y = np.asarray(y_true)
     a_ok, b_ok = np.asarray(pred_a) == y, np.asarray(pred_b) == y
-    b, c = int(np.sum(a_ok & ~b_ok)), int(np.sum(~a_ok & b_ok))
-    p = 1.0 if b + c == 0 else float(stats.binomtest(b, b + c, 0.5).pvalue)
-    return {"a_only": b, "b_only": c, "p": p}
+    table = [[int(np.sum(a_ok & b_ok)), int(np.sum(a_ok & ~b_ok))],
+             [int(np.sum(~a_ok & b_ok)), int(np.sum(~a_ok & ~b_ok))]]
+    b, c = table[0][1], table[1][0]
+    if b + c == 0:
+        return {"a_only": 0, "b_only": 0, "chi2": 0.0, "p_chi2": 1.0, "p": 1.0}
+    chi = sm_mcnemar(table, exact=False, correction=True)
+    exact = sm_mcnemar(table, exact=True)
+    return {"a_only": b, "b_only": c, "chi2": float(chi.statistic), "p_chi2": float(chi.pvalue),
+            "p": float(exact.pvalue)}
 
 
 def summary(y_true, y_pred, n_classes: int) -> dict:

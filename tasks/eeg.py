@@ -179,7 +179,8 @@ def load_bciiv2a(root, subject: int, session: int) -> Recording:
 
 @dataclasses.dataclass
 class Trials:
-    """x (N, 22, W) µV, y (N,) class 0..3, rejected (N,) bool (expert artefact marks), subject/session (N,)."""
+    """x (N, C, W) µV, y (N,) class 0..3, rejected (N,) bool (expert artefact marks), subject/session (N,);
+    session is 0/1 (T/E) for BCI IV 2a and the run number (4..14) for EEGMMIDB (`tasks.eegmmidb`)."""
 
     x: np.ndarray
     y: np.ndarray

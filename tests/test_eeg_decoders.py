@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy import stats
 
 from learners import classification_metrics as CM
 from learners import eeg_train as ET
@@ -84,6 +85,13 @@ def test_metrics_known_values():
     r = CM.mcnemar(np.zeros(20, int), np.r_[np.zeros(10), np.ones(10)], np.ones(20))  # A right 10×, B never
     assert (r["a_only"], r["b_only"]) == (10, 0) and r["p"] == pytest.approx(2 * 0.5**10)
     assert CM.mcnemar(y, y, y)["p"] == 1.0
+    assert r["chi2"] == pytest.approx((10 - 1) ** 2 / 10)  # continuity-corrected χ²
+    a = np.r_[np.zeros(15), np.ones(5), np.zeros(30)]  # A right on 15 where B is wrong, B right on 5 of A's
+    b = np.r_[np.ones(15), np.zeros(5), np.zeros(30)]
+    r = CM.mcnemar(np.zeros(50, int), a, b)
+    assert (r["a_only"], r["b_only"], r["chi2"]) == (15, 5, pytest.approx(81 / 20))
+    assert r["p_chi2"] == pytest.approx(stats.chi2.sf(81 / 20, 1)) and r["p"] == pytest.approx(
+        stats.binomtest(5, 20).pvalue)
 
 
 def test_mcnemar_table_pairs_decoders_trained_alike_and_settings_of_one_decoder():
