@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.stats
 
-from exolab.personalize import BASELINE_NAMES, decoder_prior
+from exolab.personalize import BASELINE_NAMES, decoder_prior, paired
 from learners.checkpoint import Checkpointer
 from learners.export import atomic_write
 from learners.kinematic_baselines import score_all
@@ -134,7 +134,18 @@ def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, ke
             "maml_failures": int((maml_final > FAILURE_LOSS).sum()),
             "standalone_failures": int((alone > FAILURE_LOSS).sum()),
             "baselines": _baselines(ts, kinematic_channels(ts), pools, norm, key, mc),
+            "adaptation": _adaptation(out),
             } | _kinematics_headline(out, maml_final, seeds)
+
+
+def _adaptation(out: dict) -> dict:
+    """Each adapted learner's final query loss after adaptation against before, paired over every (seed, test task)
+    — each seed has its own split (`exolab.personalize.paired`). The standalone model's "after" is pooled +
+    fine-tune."""
+    def pick(rec, which):
+        return {"per_task": np.reshape(rec[f"test/{which}_per_task"], (1, -1))}
+
+    return {name: paired(pick(h[-1], "after"), pick(h[-1], "before"), "after", "before") for name, h in out.items()}
 
 
 def _kinematics_headline(out: dict, maml_final, seeds: int) -> dict:
@@ -188,6 +199,20 @@ def baseline_table(results: dict) -> str:
             "same query windows:\n\n" + "\n".join(rows) + "\n")
 
 
+def adaptation_table(results: dict) -> str:
+    """Query MSE before → after adaptation per scenario and learner, paired over test tasks."""
+    rows = ["| scenario | learner | before | after | (seed, task) pairs improved | Wilcoxon p | paired t p |",
+            "|---|---|---|---|---|---|---|"]
+    for sc, r in results.items():
+        for name, e in r.get("adaptation", {}).items():
+            rows.append(f"| {sc} | {name} | {e['mean_b']:.4g} | {e['mean_a']:.4g} | {e['tasks_a_better']} of "
+                        f"{e['n_tasks']} | {e['p_value']:.3g} | {e['t_p_value']:.3g} |")
+    if len(rows) == 2:
+        return ""
+    return ("\nWhat adaptation does: final test query MSE (z-scored²) before and after adaptation, paired over every "
+            "(seed, test task):\n\n" + "\n".join(rows) + "\n")
+
+
 def write_outputs(out: pathlib.Path, results: dict, seeds: int) -> None:
     import matplotlib
 
@@ -204,6 +229,7 @@ def write_outputs(out: pathlib.Path, results: dict, seeds: int) -> None:
     text = (f"Final test query MSE (z-scored joint angles², mean ± SD over {seeds} seeds, each its own split and "
             f"initialisation); a loss above {FAILURE_LOSS} counts as a failure.\n\n" + "\n".join(rows) + "\n")
     text += baseline_table(results)
+    text += adaptation_table(results)
     atomic_write(out / "table.md", text.encode())
     atomic_write(out / "results.json", (json.dumps(results) + "\n").encode())
 

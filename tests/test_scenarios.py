@@ -94,6 +94,11 @@ def test_all_four_scenarios_run_end_to_end(tmp_path, movement_split):
         assert len(res["maml_kinematics"]) == 2 and set(res["baselines"]) == {
             "hold last encoder reading", "constant velocity", "constant acceleration"}
     assert "MAML, kinematics only (deg)" in (tmp_path / "table.md").read_text()
+    for res in r.values():  # what adaptation does, for every learner, paired over the scenario's test tasks
+        a = res["adaptation"]
+        assert set(a) == {"maml", "standalone", "maml_kinematics"} and all(0 <= e["p_value"] <= 1 for e in a.values())
+        assert np.isclose(a["standalone"]["mean_b"], np.mean(res["standalone"]))
+    assert "What adaptation does" in (tmp_path / "table.md").read_text()
 
 
 def test_new_repetitions_tests_on_time_halves_of_the_held_out_repetition():
