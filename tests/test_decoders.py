@@ -245,3 +245,90 @@ def test_a_decoder_with_a_velocity_prior_predicts_the_correction_to_the_extrapol
         make_decoder("bilstm", horizon=2, out_dim=1, residual=[2], prior=["velocity", 8, [3]])
     with pytest.raises(ValueError, match="needs the residual channels"):
         make_decoder("bilstm", horizon=2, out_dim=1, prior=["velocity", 8, [3, 6]])
+
+
+def _scan_lengths(dec, params, x):
+    """The `length` of every lax.scan in the decoder's program for one window x."""
+    jaxpr = jax.make_jaxpr(lambda p, w: dec.apply(p, w))(params, x)
+    out = []
+
+    def walk(j):
+        for eqn in j.eqns:
+            if eqn.primitive.name == "scan":
+                out.append(eqn.params["length"])
+            for v in eqn.params.values():
+                for sub in v if isinstance(v, (list, tuple)) else (v,):
+                    if hasattr(sub, "jaxpr"):
+                        walk(sub.jaxpr if hasattr(sub.jaxpr, "eqns") else sub.jaxpr.jaxpr)
+
+    walk(jaxpr.jaxpr)
+    return out
+
+
+def test_decimate_window_takes_block_means_ending_at_the_last_sample():
+    from learners.networks.decoders import decimate_window
+
+    x = jnp.arange(23.0)[:, None] * jnp.array([1.0, -2.0])  # 23 = 4 blocks of 5 + 3 dropped at the oldest end
+    y = decimate_window(x, 5)
+    np.testing.assert_allclose(y[:, 0], [5.0, 10.0, 15.0, 20.0])  # means of 3..7, 8..12, 13..17, 18..22
+    np.testing.assert_allclose(y[:, 1], -2 * y[:, 0])
+    assert decimate_window(x, 1) is x
+    with pytest.raises(ValueError, match="shorter than decimate"):
+        decimate_window(x, 24)
+
+
+@pytest.mark.parametrize("name,steps", [("bilstm", 10), ("cnn_bilstm", 3), ("parallel_cnn_lstm", 10)])
+def test_decimated_recurrent_decoders_scan_fewer_steps_with_the_same_parameters(name, steps):
+    """decimate 4 on W = 40: the LSTMs scan 10 steps (the CNN-BiLSTM's CNN then halves it twice: 10 → 5 → 3), not
+    40 (10); shapes under vmap over tasks and windows, the description round trip, and the same parameter tree."""
+    full, dec = make_decoder(name, T, D), make_decoder(name, T, D, decimate=4)
+    x = jax.random.normal(jax.random.PRNGKey(0), (W, C))
+    params = dec.init(jax.random.PRNGKey(1), x)
+    ref = full.init(jax.random.PRNGKey(1), x)
+    assert jax.tree.structure(params) == jax.tree.structure(ref)
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(ref), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert _scan_lengths(dec, params, x) == [steps]
+    assert _scan_lengths(full, params, x) == [W if name != "cnn_bilstm" else W // 4]
+    y = jax.jit(jax.vmap(jax.vmap(make_inference_fn(dec)(params))))(jnp.zeros((2, 3, W, C)))
+    assert y.shape == (2, 3, T, D) and np.all(np.isfinite(np.asarray(y)))
+    assert dec.describe()["decimate"] == 4 and make_decoder(**dec.describe()).describe() == dec.describe()
+    assert dec.with_conv("xla").module.decimate == 4
+    # the decimated network is the full-rate one on the decimated window (here W = 40 = 10 blocks of 4)
+    np.testing.assert_allclose(dec.apply(params, x), full.apply(params, x.reshape(10, 4, C).mean(1)), rtol=1e-5,
+                               atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["bilstm", "cnn_bilstm", "parallel_cnn_lstm"])
+def test_decimate_one_is_the_full_rate_network_exactly(name):
+    x, _ = _sine_task(jax.random.PRNGKey(3), 2)
+    dec, one = make_decoder(name, T, D), make_decoder(name, T, D, decimate=1)
+    params = dec.init(jax.random.PRNGKey(0), x[0])
+    np.testing.assert_array_equal(jax.jit(jax.vmap(lambda w: one.apply(params, w)))(x),
+                                  jax.jit(jax.vmap(lambda w: dec.apply(params, w)))(x))
+    assert str(jax.make_jaxpr(lambda w: one.apply(params, w))(x[0])) == str(
+        jax.make_jaxpr(lambda w: dec.apply(params, w))(x[0]))
+
+
+def test_decimate_is_checked_and_only_for_the_recurrent_decoders():
+    with pytest.raises(ValueError, match="positive integer"):
+        make_decoder("bilstm", T, D, decimate=0)
+    with pytest.raises(ValueError, match="positive integer"):
+        make_decoder("bilstm", T, D, decimate=2.5)
+    with pytest.raises(ValueError, match="recurrent decoders"):
+        make_decoder("attention_cnn_lstm", T, D, decimate=10)
+
+
+def test_a_decimated_decoder_exports_and_its_description_rebuilds_it(tmp_path):
+    from learners import export
+
+    dec = make_decoder("cnn_bilstm", T, D, residual=[0, 1, 2], decimate=5)
+    x = np.asarray(jax.random.normal(jax.random.PRNGKey(2), (3, W, C)), np.float32)
+    params = dec.init(jax.random.PRNGKey(0), x[0])
+    export.save(tmp_path / "dec", make_inference_fn(dec)(params), x[0], {"network": dec.describe()})
+    loaded = export.load(tmp_path / "dec")
+    expected = np.asarray(jax.vmap(make_inference_fn(dec)(params))(x))
+    np.testing.assert_allclose(loaded(x), expected, rtol=1e-5, atol=1e-6)
+    rebuilt = make_decoder(**loaded.manifest["network"])
+    assert rebuilt.module.decimate == 5 and rebuilt.residual == (0, 1, 2)
+    np.testing.assert_allclose(np.asarray(jax.vmap(make_inference_fn(rebuilt)(params))(x)), expected, rtol=1e-6)

@@ -23,6 +23,10 @@ teacher forcing at a ratio that `teacher_forcing_schedule` decays.
 The CNN encoder's convolutions are flax's `nn.Conv` (`conv="xla"`) or the same function as shifted slices
 and one matrix product (`conv="patches"`, the default on a CPU; see `default_conv`); `Decoder.with_conv`
 switches between them on the same parameters.
+
+The recurrent decoders take `decimate` (f): the network reads the window as the means of consecutive blocks
+of f samples ending at its last sample (`decimate_window`), so its LSTMs scan about W/f steps; the
+parameters do not depend on f, and f = 1 is the full-rate network exactly.
 """
 
 from __future__ import annotations
@@ -138,6 +142,24 @@ class LSTMWeights(nn.Module):
         return jnp.concatenate(w_x, -1), jnp.concatenate(w_h, -1), jnp.concatenate(b)
 
 
+def decimate_window(x, factor: int):
+    """(W, C) -> (W // factor, C): the means of consecutive blocks of `factor` samples, the last block ending at
+    the window's last sample (the oldest W mod factor samples are dropped); `factor` 1 returns x itself.
+
+    An anti-aliasing decimator: block means are a boxcar FIR low-pass (a first-order CIC filter) sampled every
+    `factor` samples, whose response is zero at every multiple of the new sampling rate fs/factor, exactly the
+    frequencies that fold onto the low band (0–10 Hz at 1925 Hz / 10 = 192.5 Hz: |H| < 0.06 there, against
+    > 0.99 at 10 Hz). The S1 inputs are already below ~5–10 Hz (5 Hz envelope and IMU low-pass), the
+    encoders' broadband quantisation noise is what the block mean attenuates; its delay is (factor − 1) / 2
+    samples (2.3 ms at factor 10, 1925 Hz)."""
+    if factor == 1:
+        return x
+    n = x.shape[0] // factor
+    if n < 1:
+        raise ValueError(f"a window of {x.shape[0]} samples is shorter than decimate={factor}")
+    return x[x.shape[0] - n * factor :].reshape(n, factor, x.shape[-1]).mean(axis=1)
+
+
 def lstm_final_states(xs, weights, unroll: int = 1) -> list:
     """Final hidden states [(H,), ...] of independent LSTMs run side by side in one scan.
 
@@ -168,10 +190,12 @@ class BiLSTM(nn.Module):
     unroll: int = 1  # LSTM steps per scan iteration (same function; fewer, larger steps for the compiler)
     lstm: str = "fused"  # "fused": both directions in one scan; "flax": flax's nn.RNN, one scan each (same function)
     conv: str = "xla"  # with use_cnn: CNNEncoder's convolutions
+    decimate: int = 1  # the network reads `decimate_window(x, decimate)` (before the CNN encoder, if any)
 
     @nn.compact
     def __call__(self, x, targets=None, teacher_forcing=0.0, key=None):
         del targets, teacher_forcing, key
+        x = decimate_window(x, self.decimate)
         if self.use_cnn:
             x = CNNEncoder(self.features, self.conv)(x)
         if self.lstm == "flax":
@@ -195,10 +219,12 @@ class ParallelCNNLSTM(nn.Module):
     unroll: int = 1
     lstm: str = "fused"  # "fused": `lstm_final_states`' scan, the final state only; "flax": flax's nn.RNN
     conv: str = "xla"  # CNNEncoder's convolutions
+    decimate: int = 1  # both branches read `decimate_window(x, decimate)`
 
     @nn.compact
     def __call__(self, x, targets=None, teacher_forcing=0.0, key=None):
         del targets, teacher_forcing, key
+        x = decimate_window(x, self.decimate)
         cnn = CNNEncoder(self.features, self.conv)(x).mean(axis=0)
         if self.lstm == "flax":
             lstm = nn.RNN(nn.OptimizedLSTMCell(self.hidden), unroll=self.unroll)(x[None])[0, -1]
@@ -285,7 +311,7 @@ def _init_mapped(module: nn.Module, keys, window):
     return jax.lax.map(lambda k: module.init(k, window), keys)
 
 
-RECURRENT = ("bilstm", "cnn_bilstm", "parallel_cnn_lstm")  # decoders with `unroll` and `lstm` hyper-parameters
+RECURRENT = ("bilstm", "cnn_bilstm", "parallel_cnn_lstm")  # decoders with `unroll`, `lstm` and `decimate`
 CONVOLUTIONAL = ("attention_cnn_lstm", "cnn_bilstm", "parallel_cnn_lstm")  # decoders with a `conv` hyper-parameter
 LSTM_IMPLS = ("fused", "flax")
 CONV_IMPLS = ("xla", "patches")
@@ -321,6 +347,9 @@ def default_unroll() -> int:
     return 8 if jax.default_backend() == "gpu" else 1  # "gpu" for CUDA and ROCm alike
 
 
+DEFAULT_DECIMATE = 1  # the recurrent decoders' `decimate` when none is given (recorded in hparams when not 1)
+
+
 def make_decoder(name: str, horizon: int, out_dim: int, residual=(), prior=(), **hparams) -> Decoder:
     """Build decoder `name` (one of DECODERS) predicting `horizon` future samples of `out_dim` values.
 
@@ -348,6 +377,15 @@ def make_decoder(name: str, horizon: int, out_dim: int, residual=(), prior=(), *
         raise ValueError(f"unknown lstm {hparams['lstm']!r} for {name}; choose one of {', '.join(LSTM_IMPLS)}")
     if hparams.get("conv", "xla") not in CONV_IMPLS:
         raise ValueError(f"unknown conv {hparams['conv']!r} for {name}; choose one of {', '.join(CONV_IMPLS)}")
+    if "decimate" in hparams:
+        if name not in RECURRENT:
+            raise ValueError(f"decimate is a hyper-parameter of the recurrent decoders ({', '.join(RECURRENT)}), "
+                             f"not of {name}")
+        if int(hparams["decimate"]) != hparams["decimate"] or hparams["decimate"] < 1:
+            raise ValueError(f"decimate must be a positive integer, got {hparams['decimate']!r}")
+        hparams["decimate"] = int(hparams["decimate"])
+    elif name in RECURRENT and DEFAULT_DECIMATE != 1:
+        hparams["decimate"] = DEFAULT_DECIMATE
     if name in RECURRENT and "unroll" not in hparams and (unroll := default_unroll()) != 1:
         hparams["unroll"] = unroll
     if name in CONVOLUTIONAL and "conv" not in hparams and (conv := default_conv()) != "xla":
