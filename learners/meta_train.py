@@ -1,10 +1,14 @@
 """The host loop around a jitted, seed-vmapped learner step: evaluation, checkpoints, resume, progress.
 
 `train(learner, params0, ts, pools, norm, keys, ...)` runs `learner.outer_step`
-(MAML or the pooled baseline) for `epochs` epochs as one jitted call each,
-vmapped over a leading seed axis S of params0, pools, norm and keys. Epoch
-e of seed s uses `fold_in(keys[s], e)`, so a run resumed from a checkpoint
-gives the same result as an uninterrupted one.
+(MAML or the pooled baseline) for `epochs` epochs, vmapped over a leading
+seed axis S of params0, pools, norm and keys, in chunks of epochs that are
+one jitted call each (`chunk_step`: a `lax.fori_loop` over the epochs, the
+state donated, one program for any chunk length); chunks
+end at every evaluation, so evaluation, checkpoints and records fall where a
+one-call-per-epoch loop puts them, with the same results (tested). Epoch e of
+seed s uses `fold_in(keys[s], e)`, so a run resumed from a checkpoint gives
+the same result as an uninterrupted one.
 
 pools: dict of train_tasks (S, n_train), train_shots (S, n_shots), test_tasks (S, n_test),
 test_shots (S, m); norm: ((sig mean, sig std), (tgt mean, tgt std)), each array with leading S.
@@ -17,6 +21,7 @@ from collections.abc import Callable
 
 import chex
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from learners.checkpoint import Checkpointer
@@ -67,26 +72,56 @@ def seed_step(learner) -> Callable:
     return jax.jit(jax.vmap(learner.outer_step, in_axes=(0, None, 0, 0, 0, 0)))
 
 
+def chunk_step(learner) -> Callable:
+    """Epochs [start, stop) of every seed as one jitted call (a `lax.fori_loop`, one program for any length):
+    (state (S, ...), ts, train_tasks (S, n), train_shots (S, m), keys (S,), norm (S, ...), start, stop) ->
+    (state, the sum of the epochs' metrics, in epoch order). Epoch e is `seed_step`'s epoch with keys
+    `fold_in(keys, e)`; the state is donated (its buffers are reused for the new state)."""
+    step = seed_step(learner)  # jitted: its trace is cached, so the metrics' shapes below do not trace it again
+
+    def run(state, ts, train_tasks, train_shots, keys, norm, start, stop):
+        def epoch_of(epoch, state):
+            return step(state, ts, train_tasks, train_shots, jax.vmap(jax.random.fold_in, in_axes=(0, None))(
+                keys, epoch), norm)
+
+        def body(epoch, carry):
+            state, acc = carry
+            state, metrics = epoch_of(epoch, state)
+            return state, jax.tree.map(jnp.add, acc, metrics)
+
+        shapes = jax.eval_shape(epoch_of, start, state)[1]
+        zeros = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+        return jax.lax.fori_loop(start, stop, body, (state, zeros))
+
+    return jax.jit(run, donate_argnums=0)
+
+
 def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: int,
           evaluate: Callable | None = None, checkpointer: Checkpointer | None = None,
-          description: dict | None = None, progress: Callable | None = None, mesh=None):
+          description: dict | None = None, progress: Callable | None = None, mesh=None,
+          chunk: int | None = None):
     """Run `epochs` outer epochs; returns (state with leading S, history: list of records).
 
     A record is written every `eval_every` epochs and at the end: epoch, the mean training metrics since
     the previous record (per seed), and `evaluate(params)`. With a checkpointer, a run whose directory
     holds a checkpoint of the same `description` resumes from it; a different description is an error.
-    progress(epoch, epochs, record_or_None) is called after every epoch. `mesh` (a
-    `learners.sharding.device_mesh`) splits the S seeds over its devices (S must divide by their number).
-    The step is compiled before the first epoch runs: a MemoryError says so when it cannot fit its device
-    (`learners.memory.check_fits`).
+    `chunk`: the most epochs per jitted call (default `eval_every`; a chunk also ends at every record).
+    progress(epoch, epochs, record_or_None) is called for every epoch, after the chunk holding it has run.
+    `mesh` (a `learners.sharding.device_mesh`) splits the S seeds over its devices (S must divide by their
+    number). The chunk program is compiled before the first epoch runs: a MemoryError says so when it cannot
+    fit its device (`learners.memory.check_fits`).
     """
     description = description or {}
     chex.assert_tree_shape_prefix((params0, keys), (keys.shape[0],))  # one leading seed axis S on both
     chex.assert_tree_all_finite((params0, norm))  # host-side, once: a NaN start would train NaN silently
     if checkpointer is not None and checkpointer.every % eval_every:
         raise ValueError(f"checkpoint interval {checkpointer.every} must be a multiple of eval_every {eval_every}")
-    state = jax.vmap(learner.init)(params0)
-    step = seed_step(learner)
+    chunk = eval_every if chunk is None else chunk
+    if chunk < 1:
+        raise ValueError(f"chunk must be >= 1 epoch, got {chunk}")
+    # a copy: the chunks donate the state's buffers, which must not be the caller's params0
+    state = jax.tree.map(jnp.copy, jax.vmap(learner.init)(params0))
+    run = chunk_step(learner)
     history: list[dict] = []
     start = 0
     if checkpointer is not None and checkpointer.latest() is not None:
@@ -99,17 +134,19 @@ def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: i
 
         state, pools, norm, keys = shard_batch((state, pools, norm, keys), mesh)
         ts = jax.device_put(ts, replicated(mesh))
+    data = (ts, pools["train_tasks"], pools["train_shots"], keys, norm)
     if start < epochs:  # compiled ahead so that a program too large for the device fails here, not mid-run
-        args = (state, ts, pools["train_tasks"], pools["train_shots"], keys, norm)
-        check_fits(step.lower(*args).compile(), next(iter(jax.tree.leaves(state)[0].devices())),
-                   f"one outer epoch of {type(learner).__name__} ({keys.shape[0]} seeds)")
+        compiled = run.lower(state, *data, np.int32(start), np.int32(start + 1)).compile()
+        check_fits(compiled, next(iter(jax.tree.leaves(state)[0].devices())),
+                   f"a chunk of outer epochs of {type(learner).__name__} ({keys.shape[0]} seeds)")
     acc, n_acc = None, 0
-    for epoch in range(start, epochs):
-        epoch_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, epoch)
-        state, metrics = step(state, ts, pools["train_tasks"], pools["train_shots"], epoch_keys, norm)
-        acc = metrics if acc is None else jax.tree.map(lambda a, b: a + b, acc, metrics)
-        n_acc += 1
-        done, record = epoch + 1, None
+    epoch = start
+    while epoch < epochs:
+        stop = min(epoch + chunk, (epoch // eval_every + 1) * eval_every, epochs)
+        state, sums = run(state, *data, np.int32(epoch), np.int32(stop))
+        acc = sums if acc is None else jax.tree.map(jnp.add, acc, sums)
+        n_acc += stop - epoch
+        done, record = stop, None
         if done % eval_every == 0 or done == epochs:
             record = {"epoch": done} | {f"train/{k.split('/', 1)[1]}" if k.startswith("outer/") else k:
                                         (np.asarray(v) / n_acc).tolist() for k, v in acc.items()}
@@ -120,7 +157,9 @@ def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: i
         if checkpointer is not None and record is not None and (checkpointer.due(done) or done == epochs):
             checkpointer.save(done, state, history, description)
         if progress is not None:
-            progress(done, epochs, record)
+            for e in range(epoch + 1, done + 1):
+                progress(e, epochs, record if e == done else None)
+        epoch = done
     return state, history
 
 
