@@ -26,25 +26,29 @@ from exolab.sweep import SHORT
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.maml_grid import GridMAML
 from learners.memory import check_fits
+from learners.meta_train import chunk_step
 from learners.networks.decoders import (
     CONV_IMPLS,
     DECODERS,
+    DEFAULT_DECIMATE,
     LSTM_IMPLS,
     RECURRENT,
     default_conv,
     default_unroll,
     make_decoder,
 )
-from tasks import myo
+from tasks import myo, myo_cache
 from tasks.taskset import normalise, sample_episode, stats
 
 
-def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int, str] | None = None, shapes=None,
-                   conv: str | None = None):
-    """(jitted epoch over `seeds` restarts, its arguments); `variant` (unroll, lstm) for the recurrent decoders'
-    scans; `shapes` ((n_way, k_shot), ...): those configurations as one GridMAML program instead of cfg's;
-    `conv` the CNN encoder's convolutions (default: the backend's)."""
-    hp = dict(zip(("unroll", "lstm"), variant, strict=True)) if variant is not None and decoder in RECURRENT else {}
+def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int, str, int] | None = None,
+                   shapes=None, conv: str | None = None, chunk: int = 1):
+    """(jitted epoch over `seeds` restarts, its arguments); `variant` (unroll, lstm, decimate) for the recurrent
+    decoders' scans; `shapes` ((n_way, k_shot), ...): those configurations as one GridMAML program instead of
+    cfg's; `conv` the CNN encoder's convolutions (default: the backend's); `chunk` > 1: the program is
+    `meta_train.chunk_step`'s, `chunk` epochs per call (the state donated: pass each call's state to the next)."""
+    hp = (dict(zip(("unroll", "lstm", "decimate"), variant, strict=True))
+          if variant is not None and decoder in RECURRENT else {})
     hp |= {"conv": conv} if conv is not None else {}
     dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1], **hp)
     maml = make_maml(cfg, decoder_predict(dec))
@@ -53,6 +57,10 @@ def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int,
     p0 = dec.init_seeds(keys, ts.signals[0, 0, : ts.window])
     state = jax.vmap(maml.init)(p0)
     tasks, shots = jnp.arange(ts.n_tasks), jnp.arange(ts.n_shots)
+    if chunk > 1:  # the host loop's program (learners.meta_train.train): `chunk` epochs as one call
+        per_seed = lambda a: jnp.broadcast_to(a, (seeds, *a.shape))  # noqa: E731
+        return chunk_step(maml), (state, ts, per_seed(tasks), per_seed(shots), keys, None, np.int32(0),
+                                  np.int32(chunk))
     step = jax.jit(jax.vmap(maml.outer_step, in_axes=(0, None, None, None, 0)))
     return step, (state, ts, tasks, shots, keys)
 
@@ -62,9 +70,10 @@ def vmapped_epoch_s(ts, decoder, cfg: MAMLConfig, seeds: int, repeats: int, conv
     return compile_and_mean(lambda *a: step(*a)[0], *args, repeats=repeats)
 
 
-def _compile(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int, str] | None, shapes=None):
+def _compile(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int, str, int] | None, shapes=None,
+             chunk: int = 1):
     """(ahead-of-time compiled epoch, its arguments, compile seconds); runs in a worker thread."""
-    step, args = _vmapped_epoch(ts, decoder, cfg, seeds, variant, shapes)
+    step, args = _vmapped_epoch(ts, decoder, cfg, seeds, variant, shapes, chunk=chunk)
     t = time.perf_counter()
     compiled = step.lower(*args).compile()
     return compiled, args, time.perf_counter() - t
@@ -72,27 +81,31 @@ def _compile(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int, str] 
 
 def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, workers: int,
            unrolls: tuple[int, ...] = (1,), shots: tuple[int, ...] = (1, 2, 3, 4),
-           ways: tuple[int, ...] = (5, 8, 10), grid: bool = False, lstms: tuple[str, ...] = ("fused",)) -> None:
+           ways: tuple[int, ...] = (5, 8, 10), grid: bool = False, lstms: tuple[str, ...] = ("fused",),
+           decimates: tuple[int, ...] = (1,), chunk: int = 1) -> None:
     """Print each Table I configuration's compile and epoch time and the sweep's projected wall time.
 
     Configurations compile concurrently in `workers` threads (XLA compiles outside the GIL), then each
     compiled epoch is timed alone on the device. Projection = compile wall time + Σ 4000 × epoch time, per
-    recurrent variant, (unroll, lstm) in `unrolls` × `lstms` (the same functions; the attention decoder has no
-    recurrent scan and runs once).
+    recurrent variant, (unroll, lstm, decimate) in `unrolls` × `lstms` × `decimates` (unroll and lstm: the same
+    functions; decimate: the LSTMs over the window decimated by that factor; the attention decoder has no
+    recurrent scan and runs once). `chunk` > 1: each epoch is timed inside calls of `chunk` epochs
+    (`meta_train.chunk_step`, what `exolab sweep` runs), epoch ms = call time / chunk.
     With `grid`, also each decoder's configurations as one GridMAML program (`exolab sweep --group all`):
     its epoch time against the sum of the configurations' own.
     """
-    variants = [(u, m) for u in unrolls for m in lstms]
+    variants = [(u, m, f) for u in unrolls for m in lstms for f in decimates]
     configs = [(d, u, n, k) for d in decoders for u in (variants if d in RECURRENT else variants[:1])
                for n in ways for k in shots]
     t = time.perf_counter()
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(_compile, ts, d, MAMLConfig(n_way=n, k_shot=k, windows_per_shot=windows), seeds, u)
-                   for d, u, n, k in configs]
+        futures = [pool.submit(_compile, ts, d, MAMLConfig(n_way=n, k_shot=k, windows_per_shot=windows), seeds, u,
+                               chunk=chunk) for d, u, n, k in configs]
         wait(futures)
     compile_wall = time.perf_counter() - t
     print(f"\ncompiled {len(configs)} configurations in {compile_wall:.0f} s wall ({workers} threads)\n\n"
-          f"| decoder | unroll, lstm | N | K | compile s (concurrent) | epoch ms ({seeds} seeds) | 4000 epochs s |\n"
+          f"| decoder | unroll, lstm, decimate | N | K | compile s (concurrent) | epoch ms ({seeds} seeds"
+          f"{f', {chunk} epochs per call' if chunk > 1 else ''}) | 4000 epochs s |\n"
           "|---|---|---|---|---|---|---|", flush=True)
     run_s = {u: 0.0 for u in variants}
     single: dict = {}  # (decoder, (unroll, lstm)) -> [((n, k), epoch s)] of the configurations that ran
@@ -100,12 +113,13 @@ def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, work
         try:
             compiled, args, c = fut.result()
             check_fits(compiled, jax.devices()[0], f"{d} {n}-way {k}-shot")  # on a CPU, OOM kills the benchmark
-            jax.block_until_ready(compiled(*args)[0])
+            out = compiled(*args)[0]  # chunk > 1: the state is donated, each call takes the last one's
+            jax.block_until_ready(out)
             t = time.perf_counter()
             for _ in range(repeats):
-                out = compiled(*args)[0]
+                out = compiled(*((out,) + args[1:] if chunk > 1 else args))[0]
             jax.block_until_ready(out)
-            e = (time.perf_counter() - t) / repeats
+            e = (time.perf_counter() - t) / repeats / chunk
         except (jax.errors.JaxRuntimeError, MemoryError, ValueError) as err:
             print(f"| {d} | {_label(d, u)} | {n} | {k} | N/A | N/A | {str(err).splitlines()[0]} |", flush=True)
             continue
@@ -120,7 +134,7 @@ def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, work
         skipped = f" ({n_cfg - ran} N/A, not counted)" if ran < n_cfg else ""
         print(f"\nprojected sweep time of the {ran} of {n_cfg} configurations that ran{skipped} × 4000 epochs × "
               f"{seeds} seeds, "
-              f"recurrent decoders at unroll {u[0]}, lstm {u[1]}: "
+              f"recurrent decoders at unroll {u[0]}, lstm {u[1]}, decimate {u[2]}: "
               f"{run_s[u] / 3600:.2f} h running (+ {compile_wall:.0f} s compiling all {len(configs)} programs)",
               flush=True)
     if grid:
@@ -129,8 +143,8 @@ def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, work
 
 def _grid_table(ts, single: dict, windows: int, seeds: int, repeats: int) -> None:
     """Each decoder's configurations as one GridMAML program: epoch time vs the sum of their own epochs."""
-    print(f"\n| decoder | unroll, lstm | configurations | compile s | grid epoch ms ({seeds} seeds) | Σ own epochs ms "
-          "| speed-up | 4000 epochs s |\n|---|---|---|---|---|---|---|---|", flush=True)
+    print(f"\n| decoder | unroll, lstm, decimate | configurations | compile s | grid epoch ms ({seeds} seeds) "
+          "| Σ own epochs ms | speed-up | 4000 epochs s |\n|---|---|---|---|---|---|---|---|", flush=True)
     total = {}
     with ThreadPoolExecutor(max_workers=max(1, len(single))) as pool:  # compile concurrently, time alone
         futures = {g: pool.submit(_compile, ts, g[0], MAMLConfig(windows_per_shot=windows), seeds, g[1],
@@ -151,12 +165,13 @@ def _grid_table(ts, single: dict, windows: int, seeds: int, repeats: int) -> Non
         print(f"| {d} | {_label(d, u)} | {len(shapes)} | {c:.1f} | {e * 1e3:.1f} | {own * 1e3:.1f} | "
               f"{own / e:.2f}× | {4000 * e:.0f} |", flush=True)
     for u, t in total.items():
-        print(f"\nprojected sweep time with one grid program per decoder, unroll {u[0]}, lstm {u[1]}: "
+        print(f"\nprojected sweep time with one grid program per decoder, unroll {u[0]}, lstm {u[1]}, "
+              f"decimate {u[2]}: "
               f"{t / 3600:.2f} h running", flush=True)
 
 
-def _label(decoder: str, variant: tuple[int, str]) -> str:
-    return f"{variant[0]}, {variant[1]}" if decoder in RECURRENT else "—"
+def _label(decoder: str, variant: tuple[int, str, int]) -> str:
+    return ", ".join(map(str, variant)) if decoder in RECURRENT else "—"
 
 
 def loop_epoch_s(ts, decoder, cfg: MAMLConfig, repeats: int):
@@ -201,6 +216,10 @@ def main() -> None:
                    "(default: this backend's default_unroll())")
     p.add_argument("--lstm", default="fused", help="comma-separated LSTM implementations timed by --table1 "
                    f"({', '.join(LSTM_IMPLS)}: the same function, one scan for both directions or flax's two)")
+    p.add_argument("--decimate", default=None, help="comma-separated decimation factors of the recurrent decoders' "
+                   "windows timed by --table1 (default: DEFAULT_DECIMATE)")
+    p.add_argument("--chunk", type=int, default=1, help="--table1: time epochs inside calls of this many epochs "
+                   "(meta_train.chunk_step, the host loop's program; default 1: one call per epoch)")
     p.add_argument("--shots", default="1,2,3,4", help="K values timed by --table1")
     p.add_argument("--ways", default="5,8,10", help="N values timed by --table1")
     p.add_argument("--conv", default=None, help="comma-separated CNN encoder implementations timed by the base "
@@ -211,7 +230,7 @@ def main() -> None:
     a = p.parse_args()
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}", flush=True)
     t = time.perf_counter()
-    ds = myo.make_dataset(myo.default_config() if a.full else myo.small_config(), jax.random.PRNGKey(0))
+    ds = myo_cache.dataset(myo.default_config() if a.full else myo.small_config(), jax.random.PRNGKey(0))
     ts = normalise(ds.tasks, *stats(ds.tasks, np.arange(ds.tasks.n_tasks)))
     print(f"dataset: {ts.n_tasks} tasks × {ts.n_shots} shots, {ts.signals.shape[2]} samples "
           f"({time.perf_counter() - t:.0f} s)", flush=True)
@@ -234,7 +253,8 @@ def main() -> None:
         unrolls = tuple(int(u) for u in a.unroll.split(",")) if a.unroll else (default_unroll(),)
         table1(ts, [alias.get(d, d) for d in a.decoders.split(",")], a.windows, a.seeds, a.repeats, a.compile_workers,
                unrolls, tuple(int(k) for k in a.shots.split(",")),
-               tuple(int(n) for n in a.ways.split(",")), a.grid, tuple(a.lstm.split(",")))
+               tuple(int(n) for n in a.ways.split(",")), a.grid, tuple(a.lstm.split(",")),
+               tuple(int(f) for f in a.decimate.split(",")) if a.decimate else (DEFAULT_DECIMATE,), a.chunk)
 
 if __name__ == "__main__":
     main()
