@@ -58,6 +58,7 @@ class Source:
     line_hz: float
     adjacency: np.ndarray
     by_run: bool  # within-subject splits by run (EEGMMIDB) rather than by session
+    classes: tuple[str, ...] = EEG.CLASSES  # class names 0..3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,7 +113,7 @@ def load_trials(job: BCIJob, progress: bool = True) -> tuple[EEG.Trials, Source]
             EMI.files(job.data)[ids[0], EMI.IMAGERY_RUNS[0]], "all").ch_names
         return t, Source(f"EEGMMIDB ({job.data}, {len(ids)} subjects, {job.channels} channels)",
                          job.fs or EMI.FS_HZ, EMI.LINE_HZ, EEG.adjacency() if job.channels == "2a"
-                         else EMI.adjacency(names), by_run=True)
+                         else EMI.adjacency(names), by_run=True, classes=EMI.CLASSES)
     parts = []
     n = job.subjects or 9
     todo = [(s, ss) for s in range(1, n + 1) for ss in (0, 1)]
@@ -199,7 +200,7 @@ def run(job: BCIJob, out: pathlib.Path, progress: bool = True) -> dict:
     if job.baselines:
         from exolab import bci_baselines
 
-        bci_baselines.run(t, src.fs, protocol_folds, out, job.n_perm, job.seed)
+        bci_baselines.run(t, src.fs, protocol_folds, out, job.n_perm, job.seed, src.classes)
         print("baselines:\n" + (out / "baselines.md").read_text())
     x = PP.filter_trials(t.x, fs=src.fs, notch=src.line_hz)
     source = src.name
@@ -237,8 +238,8 @@ def run(job: BCIJob, out: pathlib.Path, progress: bool = True) -> dict:
     for protocol in job.protocols if rows else ():
         sel = {k[1:]: v for k, v in fitted_all.items() if k[0] == protocol}
         bci_plots.curves(out / f"curves_{protocol}.png", {k: v[0].curves for k, v in sel.items()}, protocol)
-        bci_plots.confusions(out / f"confusion_{protocol}.png",
-                             {k[1:]: v for k, v in confusions.items() if k[0] == protocol}, protocol)
+        bci_plots.confusions(out / f"confusion_{protocol}.png", {
+            "{}\n{} {:g}".format(*k[1:]): v for k, v in confusions.items() if k[0] == protocol}, protocol, src.classes)
     summary = {"job": dataclasses.asdict(job), "n_trials": len(t), "results": rows, "mcnemar": mc_rows,
                "confusion": {"/".join(map(str, k)): v for k, v in confusions.items()}}
     print("\n" + table + "\nMcNemar's test (pooled test trials):\n" + mc_md)

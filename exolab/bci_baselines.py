@@ -38,8 +38,10 @@ def unit_of(fold: SP.Fold) -> str:
     return fold.name.split(" ")[0] if fold.name.startswith("S") else fold.name
 
 
-def run(t: Trials, fs: float, protocol_folds: dict, out: pathlib.Path, n_perm: int = 100, seed: int = 0) -> list[dict]:
-    """protocol_folds: {protocol: [Fold]} → rows (protocol, report, method, fold, accuracy, kappa, …)."""
+def run(t: Trials, fs: float, protocol_folds: dict, out: pathlib.Path, n_perm: int = 100, seed: int = 0,
+        classes=None) -> list[dict]:
+    """protocol_folds: {protocol: [Fold]} → rows (protocol, report, method, fold, accuracy, kappa, …);
+    with `classes` (names 0..3) also confusion_baselines.png."""
     x = PP.filter_trials(t.x, fs=fs, band=BAND_HZ, notch=None)
     groups = t.subject * 1000 + t.session
     rows, nulls, confusions = [], {}, {}
@@ -64,7 +66,18 @@ def run(t: Trials, fs: float, protocol_folds: dict, out: pathlib.Path, n_perm: i
                                  "n_train": len(f.train if study else np.union1d(f.train, f.val)),
                                  "n_test": int(f.test.size)})
     _write(out, rows, nulls, confusions, n_perm)
+    if classes is not None:
+        plot_confusions(out, classes)
     return rows
+
+
+def plot_confusions(out: pathlib.Path, classes) -> None:
+    """confusion_baselines.png from out/baselines.json: one panel per report and method."""
+    from exolab import bci_plots
+
+    mats = json.loads((out / "baselines.json").read_text())["confusion"]
+    bci_plots.confusions(out / "confusion_baselines.png", {
+        f"{k.split('/')[0]}\n{EB.LABELS[k.split('/')[1]]}": np.array(v) for k, v in mats.items()}, "", classes)
 
 
 def table(rows: list[dict], nulls: dict, n_perm: int) -> str:

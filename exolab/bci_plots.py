@@ -33,12 +33,16 @@ def curves(path, runs: dict, protocol: str) -> None:
     plt.close(fig)
 
 
-def confusions(path, mats: dict, protocol: str) -> None:
-    """mats: (decoder, optimiser, lr) -> (4, 4) counts (rows true, columns predicted), pooled over folds."""
+def confusions(path, mats: dict, protocol: str, classes=CLASSES) -> None:
+    """mats: title (e.g. "eegnet adam 0.001") -> (4, 4) counts (rows true, columns predicted), pooled over folds."""
     n = len(mats)
-    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.6), squeeze=False)
-    short = [c.replace("_", " ") for c in CLASSES]
-    for ax, ((name, opt, lr), m) in zip(axes[0], mats.items(), strict=True):
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 4.2 * rows), squeeze=False)
+    short = [c.replace("_", " ") for c in classes]
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    for ax, (title, m) in zip(axes.flat[:n], mats.items(), strict=True):
         frac = m / np.maximum(m.sum(1, keepdims=True), 1)
         ax.imshow(frac, vmin=0, vmax=1, cmap="Blues")
         for i in range(4):
@@ -46,7 +50,7 @@ def confusions(path, mats: dict, protocol: str) -> None:
                 ax.text(j, i, f"{m[i, j]}", ha="center", va="center", fontsize=8,
                         color="white" if frac[i, j] > 0.5 else "black")
         ax.set(xticks=range(4), yticks=range(4), xticklabels=short, yticklabels=short, xlabel="predicted",
-               ylabel="true", title=f"{protocol} {name}\n{opt} {lr:g}: {100 * np.trace(m) / m.sum():.1f} %")
+               ylabel="true", title=f"{protocol} {title}: {100 * np.trace(m) / m.sum():.1f} %".strip())
         ax.tick_params(axis="x", rotation=45, labelsize=7)
         ax.tick_params(axis="y", labelsize=7)
     fig.tight_layout()

@@ -1,7 +1,8 @@
 """EEG preprocessing as the study did it: 0.5–50 Hz band-pass, 50 Hz notch, per-channel standardisation.
 
-Filters run on each trial window (zero-phase, scipy.signal `sosfiltfilt` with odd padding), so the offline
-evaluation and the online command loop, which only ever sees the current 6 s window, preprocess identically.
+Filters run on each trial window, zero-phase (scipy.signal `sosfiltfilt` with odd padding) for offline
+evaluation and in the demo's command loop, which only ever sees the current window; `causal=True` filters
+forward only (`sosfilt`), as `benchmarks/bci_e2e_latency.py` times it.
 `Standardiser.fit` takes training trials only; the test trials are transformed with those statistics.
 """
 
@@ -27,12 +28,16 @@ def _filters(fs: float, band: tuple[float, float], notch: float | None):
     return np.concatenate(sos)
 
 
-def filter_trials(x: np.ndarray, fs: float = FS_HZ, band=BAND_HZ, notch: float | None = NOTCH_HZ) -> np.ndarray:
-    """x (…, C, W) µV → band-passed and notched (…, C, W) float32, along the last axis."""
+def filter_trials(x: np.ndarray, fs: float = FS_HZ, band=BAND_HZ, notch: float | None = NOTCH_HZ,
+                  causal: bool = False) -> np.ndarray:
+    """x (…, C, W) µV → band-passed and notched (…, C, W) float32, along the last axis: zero-phase
+    (`sosfiltfilt`, the offline convention) or, with causal=True, forward only (`sosfilt`), as a loop that
+    must not wait for samples after the window's end filters."""
     x = np.asarray(x, np.float64)
     if x.shape[-1] < 64:
         raise ValueError(f"window of {x.shape[-1]} samples is too short to filter (need ≥ 64)")
-    return signal.sosfiltfilt(_filters(float(fs), tuple(band), notch), x, axis=-1).astype(np.float32)
+    sos = _filters(float(fs), tuple(band), notch)
+    return (signal.sosfilt(sos, x, axis=-1) if causal else signal.sosfiltfilt(sos, x, axis=-1)).astype(np.float32)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -106,3 +106,11 @@ def test_baselines_never_fit_on_test_trials(protocol, monkeypatch, tmp_path):
         poisoned = EEG.Trials(x, t.y, t.rejected, t.subject, t.session)
         rows = bci_baselines.run(poisoned, 160.0, {protocol: [f]}, tmp_path, n_perm=2)
         assert {r["n_test"] for r in rows} == {f.test.size}
+
+
+def test_causal_filtering_never_looks_ahead():
+    x = np.random.default_rng(2).normal(0, 1, (2, 3, 400)).astype(np.float32)
+    head = PP.filter_trials(x[..., :300], fs=160.0, notch=60.0, causal=True)
+    np.testing.assert_allclose(PP.filter_trials(x, fs=160.0, notch=60.0, causal=True)[..., :300], head, atol=1e-5)
+    assert not np.allclose(PP.filter_trials(x, fs=160.0, notch=60.0)[..., :300],
+                           PP.filter_trials(x[..., :300], fs=160.0, notch=60.0), atol=1e-3)  # zero-phase does

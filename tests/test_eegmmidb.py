@@ -81,3 +81,21 @@ def test_missing_runs_are_named(tmp_path):
     with pytest.raises(FileNotFoundError, match="is not a folder"):
         EMI.load(tmp_path / "nope")
     assert not EMI.is_eegmmidb(tmp_path / "nope")
+
+
+@needs_data
+def test_bci_job_on_a_real_subject_writes_baselines_decoders_and_mcnemar(tmp_path):
+    """The batch job's tiny version: one subject split by run, the baselines with permutation chance, EEGNet
+    under Adam and RAdam for one epoch, McNemar between the two on the same test trials."""
+    from exolab import bci
+
+    job = bci.BCIJob(data=str(DATA), subjects=1, protocols=("within",), decoders=("eegnet",),
+                     optimizers=("adam", "radam"), epochs=1, batch=16, n_perm=2)
+    summary = bci.run(job, tmp_path, progress=False)
+    assert {(r["optimizer"], r["fold"], r["n_test"]) for r in summary["results"]} == {("adam", "S1", 30),
+                                                                                      ("radam", "S1", 30)}
+    md = (tmp_path / "baselines.md").read_text()
+    assert "| within | CSP + LDA |" in md and "| within | TS + LR |" in md and "chance" in md
+    (mc,) = summary["mcnemar"]
+    assert mc["a"]["optimizer"] != mc["b"]["optimizer"] and {"chi2", "p_chi2", "p"} <= set(mc)
+    assert "demo" not in summary  # the demo needs BCI IV 2a-shaped (250 Hz, 50 Hz mains) windows
