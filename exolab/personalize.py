@@ -295,11 +295,12 @@ def adaptation_effects(final: dict, before: dict) -> dict:
 
 
 def _format_adaptation(effects: dict) -> list[str]:
-    rows = ["| learner | loss before | loss after | tasks improved | Wilcoxon p | paired t p |",
-            "|---|---|---|---|---|---|"]
+    rows = ["| learner | loss before | loss after | change | tasks improved | Wilcoxon p | paired t p |",
+            "|---|---|---|---|---|---|---|"]
     for name, e in effects.items():
-        rows.append(f"| {name} | {e['mean_b']:.3g} | {e['mean_a']:.3g} | {e['tasks_a_better']} of {e['n_tasks']} | "
-                    f"{e['p_value']:.3g} | {e['t_p_value']:.3g} |")
+        change = 100 * (e["mean_a"] / e["mean_b"] - 1)
+        rows.append(f"| {name} | {e['mean_b']:.4g} | {e['mean_a']:.4g} | {change:+.2f} % "
+                    f"| {e['tasks_a_better']} of {e['n_tasks']} | {e['p_value']:.3g} | {e['t_p_value']:.3g} |")
     return rows
 
 

@@ -201,11 +201,12 @@ def baseline_table(results: dict) -> str:
 
 def adaptation_table(results: dict) -> str:
     """Query MSE before → after adaptation per scenario and learner, paired over test tasks."""
-    rows = ["| scenario | learner | before | after | (seed, task) pairs improved | Wilcoxon p | paired t p |",
-            "|---|---|---|---|---|---|---|"]
+    rows = ["| scenario | learner | before | after | change | (seed, task) pairs improved | Wilcoxon p | paired t p |",
+            "|---|---|---|---|---|---|---|---|"]
     for sc, r in results.items():
         for name, e in r.get("adaptation", {}).items():
-            rows.append(f"| {sc} | {name} | {e['mean_b']:.4g} | {e['mean_a']:.4g} | {e['tasks_a_better']} of "
+            rows.append(f"| {sc} | {name} | {e['mean_b']:.4g} | {e['mean_a']:.4g} | "
+                        f"{100 * (e['mean_a'] / e['mean_b'] - 1):+.2f} % | {e['tasks_a_better']} of "
                         f"{e['n_tasks']} | {e['p_value']:.3g} | {e['t_p_value']:.3g} |")
     if len(rows) == 2:
         return ""
