@@ -214,7 +214,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                     windows_per_shot=args.windows)
     data_cfg = dataclasses.replace(personalize.default_config(), small_data=args.small)
     sweep.sweep(pathlib.Path(args.out), decoders, args.ways, args.shots, args.seeds, mc, data_cfg,
-                scenario=args.scenario, devices=args.devices, group=args.group,
+                scenario=args.scenario, devices=args.devices, group=args.group, decimate=args.decimate,
                 bar_factory=lambda n: tqdm(total=n, desc="sweep", unit="config", file=sys.stderr))
     print((pathlib.Path(args.out) / "table.md").read_text())
     return 0
@@ -485,6 +485,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="train configurations together as one padded program (same episodes and losses): "
                     "ways = the N values of each decoder and K, all = every configuration of a decoder "
                     "(default: none, one program each)")
+    sw.add_argument("--decimate", type=int, help="the recurrent decoders read the window as means of blocks of "
+                    "this many samples (their LSTMs scan W/decimate steps; default: make_decoder's, "
+                    "learners.networks.decoders.DEFAULT_DECIMATE)")
     sw.set_defaults(fn=cmd_sweep)
     sc = sub.add_parser(
         "scenarios",

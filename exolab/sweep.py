@@ -28,7 +28,7 @@ from learners.export import atomic_write
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.maml_grid import GridMAML
 from learners.meta_train import make_evaluator, make_grid_evaluator, train
-from learners.networks.decoders import make_decoder
+from learners.networks.decoders import RECURRENT, make_decoder
 from tasks.taskset import check_episode, stats
 
 SHORT = {"attention_cnn_lstm": "attention", "parallel_cnn_lstm": "ibpa"}
@@ -38,10 +38,13 @@ def config_name(decoder: str, ways: int, shots: int) -> str:
     return f"{SHORT.get(decoder, decoder)}_{ways}way_{shots}shot"
 
 
-def _train(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, seeds: int, key, mesh, shapes=None):
-    """Meta-train maml_cfg, or the (n_way, k_shot) `shapes` as one GridMAML program: (history, wall s)."""
+def _train(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, seeds: int, key, mesh, shapes=None,
+           decimate: int | None = None):
+    """Meta-train maml_cfg, or the (n_way, k_shot) `shapes` as one GridMAML program: (history, wall s).
+    `decimate`: the recurrent decoders' window decimation (None: make_decoder's default)."""
     norm, pools = personalize.seeded(st, seeds), personalize.seeded(split, seeds)
-    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1])
+    hp = {"decimate": decimate} if decimate is not None and decoder in RECURRENT else {}
+    dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1], **hp)
     keys = jax.random.split(jax.random.fold_in(key, 1), seeds)
     example = np.zeros((ts.window, ts.signals.shape[-1]), np.float32)
     params0 = dec.init_seeds(keys, example)
@@ -64,16 +67,17 @@ def _record(hist, wall: float) -> dict:
             "before_mse": last["test/before"], "wall_s": wall, "history": hist}
 
 
-def run_config(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, seeds: int, key, mesh=None) -> dict:
+def run_config(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, seeds: int, key, mesh=None,
+               decimate: int | None = None) -> dict:
     """Meta-train one configuration; returns its record (status ok, per-seed final losses, curve)."""
-    return _record(*_train(ts, split, st, meta, decoder, maml_cfg, seeds, key, mesh))
+    return _record(*_train(ts, split, st, meta, decoder, maml_cfg, seeds, key, mesh, decimate=decimate))
 
 
 def run_group(ts, split, st, meta, decoder: str, maml_cfg: MAMLConfig, shapes, seeds: int, key,
-              mesh=None) -> list[dict]:
+              mesh=None, decimate: int | None = None) -> list[dict]:
     """Meta-train the (n_way, k_shot) `shapes` of one decoder as one GridMAML program; one record per shape,
     each as `run_config` would give it (wall_s is the group's, shared)."""
-    hist, wall = _train(ts, split, st, meta, decoder, maml_cfg, seeds, key, mesh, shapes)
+    hist, wall = _train(ts, split, st, meta, decoder, maml_cfg, seeds, key, mesh, shapes, decimate)
     names = [config_name(decoder, n, k) for n, k in shapes]
     return [_record([{k: v if k == "epoch" else [row[c] for row in v] for k, v in r.items()} for r in hist], wall)
             | {"trained_with": names} for c in range(len(shapes))]
@@ -100,9 +104,11 @@ def _na(e: Exception) -> dict:
 
 def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLConfig, data_cfg, key=None,
           scenario: str = "new_users", bar_factory=None, log=print, devices: int = 1,
-          group: str = "none") -> list[dict]:
+          group: str = "none", decimate: int | None = None) -> list[dict]:
     """Run every (decoder, N, K) not already in out/configs; write the CSV, Markdown table and plots.
-    `devices` > 1 splits each configuration's seeds over that many devices; `group`: see the module."""
+    `devices` > 1 splits each configuration's seeds over that many devices; `group`: see the module;
+    `decimate`: the recurrent decoders' window decimation (None: `make_decoder`'s default), stored in each
+    record (a configuration already stored is not rerun, whatever its decimation: use another `out`)."""
     key = jax.random.PRNGKey(0) if key is None else key
     mesh = personalize.seed_mesh(devices, seeds)
     (out / "configs").mkdir(parents=True, exist_ok=True)
@@ -117,6 +123,8 @@ def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLCo
 
         def store(dec, n, k, rec):
             rec |= {"decoder": dec, "ways": n, "shots": k, "seeds": seeds, "epochs": maml_cfg.epochs}
+            if decimate is not None and dec in RECURRENT:
+                rec["decimate"] = decimate
             atomic_write(out / "configs" / f"{config_name(dec, n, k)}.json", (json.dumps(rec) + "\n").encode())
             if bar:
                 bar.update(1)
@@ -124,7 +132,7 @@ def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLCo
         def run_alone(dec, n, k):
             try:
                 return run_config(ts, split, st, meta, dec, dataclasses.replace(maml_cfg, n_way=n, k_shot=k),
-                                  seeds, key, mesh)
+                                  seeds, key, mesh, decimate)
             except (ValueError, MemoryError, jax.errors.JaxRuntimeError) as e:
                 return _na(e)
 
@@ -143,7 +151,7 @@ def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLCo
                     store(d, n, k, _na(e))
             try:
                 recs = run_group(ts, split, st, meta, members[0][0], maml_cfg, [(n, k) for _, n, k in runnable],
-                                 seeds, key, mesh) if runnable else []
+                                 seeds, key, mesh, decimate) if runnable else []
             except (MemoryError, jax.errors.JaxRuntimeError) as e:
                 log(f"group {[config_name(*g) for g in runnable]} failed ({type(e).__name__}); one by one instead")
                 recs = [run_alone(*g) for g in runnable]

@@ -75,3 +75,18 @@ def test_sweep_cli_rejects_bad_arguments(capsys):
     assert cli.main(["sweep", "--scenario", "mars"]) == 2
     assert "unknown --scenario" in capsys.readouterr().err
     assert cli.main(["sweep", "--shots", "0"]) == 2
+
+
+def test_sweep_decimates_the_recurrent_decoders_when_asked(tmp_path, monkeypatch):
+    """--decimate reaches the recurrent decoders (window 16 → 4 LSTM steps) and is stored with each record;
+    the attention decoder has no such hyper-parameter and runs as it is."""
+    monkeypatch.setattr(personalize, "build_data", tiny_data)
+    built = []
+    real = sweep.make_decoder
+    monkeypatch.setattr(sweep, "make_decoder", lambda *a, **kw: built.append(real(*a, **kw)) or built[-1])
+    mc = MAMLConfig(epochs=2, eval_every=2, windows_per_shot=2, eval_windows_per_shot=2)
+    recs = sweep.sweep(tmp_path, ["bilstm", "attention_cnn_lstm"], [2], [1], 1, mc, personalize.default_config(),
+                       log=lambda *a: None, decimate=4)
+    assert [r["status"] for r in recs] == ["ok", "ok"]
+    assert recs[0]["decimate"] == 4 and "decimate" not in recs[1]
+    assert built[0].module.decimate == 4 and "decimate" not in built[1].hparams
