@@ -47,8 +47,8 @@ def _vmapped_epoch(ts, decoder, cfg: MAMLConfig, seeds: int, variant: tuple[int,
     decoders' scans; `shapes` ((n_way, k_shot), ...): those configurations as one GridMAML program instead of
     cfg's; `conv` the CNN encoder's convolutions (default: the backend's); `chunk` > 1: the program is
     `meta_train.chunk_step`'s, `chunk` epochs per call (the state donated: pass each call's state to the next)."""
-    hp = (dict(zip(("unroll", "lstm", "decimate"), variant, strict=True))
-          if variant is not None and decoder in RECURRENT else {})
+    hp = ({k: v for k, v in zip(("unroll", "lstm", "decimate"), variant, strict=True) if v is not None}
+          if variant is not None and decoder in RECURRENT else {})  # decimate None: make_decoder's default
     hp |= {"conv": conv} if conv is not None else {}
     dec = make_decoder(decoder, ts.horizon // ts.target_stride, ts.targets.shape[-1], **hp)
     maml = make_maml(cfg, decoder_predict(dec))
@@ -134,7 +134,7 @@ def table1(ts, decoders: list[str], windows: int, seeds: int, repeats: int, work
         skipped = f" ({n_cfg - ran} N/A, not counted)" if ran < n_cfg else ""
         print(f"\nprojected sweep time of the {ran} of {n_cfg} configurations that ran{skipped} × 4000 epochs × "
               f"{seeds} seeds, "
-              f"recurrent decoders at unroll {u[0]}, lstm {u[1]}, decimate {u[2]}: "
+              f"recurrent decoders at unroll {u[0]}, lstm {u[1]}, decimate {u[2] or 'default'}: "
               f"{run_s[u] / 3600:.2f} h running (+ {compile_wall:.0f} s compiling all {len(configs)} programs)",
               flush=True)
     if grid:
@@ -166,12 +166,13 @@ def _grid_table(ts, single: dict, windows: int, seeds: int, repeats: int) -> Non
               f"{own / e:.2f}× | {4000 * e:.0f} |", flush=True)
     for u, t in total.items():
         print(f"\nprojected sweep time with one grid program per decoder, unroll {u[0]}, lstm {u[1]}, "
-              f"decimate {u[2]}: "
+              f"decimate {u[2] or 'default'}: "
               f"{t / 3600:.2f} h running", flush=True)
 
 
-def _label(decoder: str, variant: tuple[int, str, int]) -> str:
-    return ", ".join(map(str, variant)) if decoder in RECURRENT else "—"
+def _label(decoder: str, variant: tuple[int, str, int | None]) -> str:
+    u, m, f = variant
+    return f"{u}, {m}, {f if f is not None else DEFAULT_DECIMATE.get(decoder, 1)}" if decoder in RECURRENT else "—"
 
 
 def loop_epoch_s(ts, decoder, cfg: MAMLConfig, repeats: int):
@@ -217,7 +218,7 @@ def main() -> None:
     p.add_argument("--lstm", default="fused", help="comma-separated LSTM implementations timed by --table1 "
                    f"({', '.join(LSTM_IMPLS)}: the same function, one scan for both directions or flax's two)")
     p.add_argument("--decimate", default=None, help="comma-separated decimation factors of the recurrent decoders' "
-                   "windows timed by --table1 (default: DEFAULT_DECIMATE)")
+                   "windows timed by --table1 (default: make_decoder's, DEFAULT_DECIMATE)")
     p.add_argument("--chunk", type=int, default=1, help="--table1: time epochs inside calls of this many epochs "
                    "(meta_train.chunk_step, the host loop's program; default 1: one call per epoch)")
     p.add_argument("--shots", default="1,2,3,4", help="K values timed by --table1")
@@ -254,7 +255,7 @@ def main() -> None:
         table1(ts, [alias.get(d, d) for d in a.decoders.split(",")], a.windows, a.seeds, a.repeats, a.compile_workers,
                unrolls, tuple(int(k) for k in a.shots.split(",")),
                tuple(int(n) for n in a.ways.split(",")), a.grid, tuple(a.lstm.split(",")),
-               tuple(int(f) for f in a.decimate.split(",")) if a.decimate else (DEFAULT_DECIMATE,), a.chunk)
+               tuple(int(f) for f in a.decimate.split(",")) if a.decimate else (None,), a.chunk)
 
 if __name__ == "__main__":
     main()

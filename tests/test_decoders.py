@@ -332,3 +332,14 @@ def test_a_decimated_decoder_exports_and_its_description_rebuilds_it(tmp_path):
     rebuilt = make_decoder(**loaded.manifest["network"])
     assert rebuilt.module.decimate == 5 and rebuilt.residual == (0, 1, 2)
     np.testing.assert_allclose(np.asarray(jax.vmap(make_inference_fn(rebuilt)(params))(x)), expected, rtol=1e-6)
+
+
+def test_a_recurrent_decoder_given_no_decimate_takes_the_default_and_records_it(monkeypatch):
+    from learners.networks import decoders
+
+    monkeypatch.setattr(decoders, "DEFAULT_DECIMATE", {"bilstm": 10})
+    dec = make_decoder("bilstm", T, D)
+    assert dec.module.decimate == 10 and dec.describe()["decimate"] == 10
+    assert make_decoder("bilstm", T, D, decimate=1).module.decimate == 1  # an explicit factor wins
+    assert "decimate" not in make_decoder("cnn_bilstm", T, D).hparams
+    assert "decimate" not in make_decoder("attention_cnn_lstm", T, D).hparams

@@ -347,7 +347,8 @@ def default_unroll() -> int:
     return 8 if jax.default_backend() == "gpu" else 1  # "gpu" for CUDA and ROCm alike
 
 
-DEFAULT_DECIMATE = 1  # the recurrent decoders' `decimate` when none is given (recorded in hparams when not 1)
+# the recurrent decoders' `decimate` when none is given (recorded in hparams when not 1); see docs/s1_personalisation.md
+DEFAULT_DECIMATE: dict[str, int] = {}
 
 
 def make_decoder(name: str, horizon: int, out_dim: int, residual=(), prior=(), **hparams) -> Decoder:
@@ -384,8 +385,8 @@ def make_decoder(name: str, horizon: int, out_dim: int, residual=(), prior=(), *
         if int(hparams["decimate"]) != hparams["decimate"] or hparams["decimate"] < 1:
             raise ValueError(f"decimate must be a positive integer, got {hparams['decimate']!r}")
         hparams["decimate"] = int(hparams["decimate"])
-    elif name in RECURRENT and DEFAULT_DECIMATE != 1:
-        hparams["decimate"] = DEFAULT_DECIMATE
+    elif DEFAULT_DECIMATE.get(name, 1) != 1:
+        hparams["decimate"] = DEFAULT_DECIMATE[name]
     if name in RECURRENT and "unroll" not in hparams and (unroll := default_unroll()) != 1:
         hparams["unroll"] = unroll
     if name in CONVOLUTIONAL and "conv" not in hparams and (conv := default_conv()) != "xla":
