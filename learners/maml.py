@@ -73,9 +73,11 @@ class MAMLConfig:
     rates_outer_lr: Adam's learning rate for the learned rates' logarithms (their own outer optimiser, beside the
       network's); None: the network's outer optimiser updates them too.
     multi_step_loss: MAML++'s multi-step loss: the outer objective weights the query loss after every inner step
-      (`msl_weights`), annealed to the last step's alone over msl_epochs outer epochs.
+      (`msl_weights`), annealed to the last step's alone over msl_epochs outer epochs (the per-step query losses
+      are computed throughout: one more forward pass per inner step).
     first_order_until: first-order meta-gradients for the first N outer epochs, second order after (MAML++'s
-      derivative-order annealing); 0: never (first_order decides).
+      derivative-order annealing); 0: never (first_order decides). The switch reads the traced epoch, so the
+      program is the second-order one throughout: it changes the gradient, not the cost.
     adapt_only: "all", or "head" (ANIL: the inner loop adapts only the `head` entries; the rest still get
       meta-gradients through the adapted head). head: top-level parameter names (under "params" for flax
       variables); () picks the entry named "head", else the highest-numbered "Dense_<i>" (flax's last auto-named
