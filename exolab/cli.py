@@ -147,7 +147,9 @@ def cmd_personalize(args: argparse.Namespace) -> int:
     if decoder not in DECODERS:
         raise ValueError(f"unknown --decoder {args.decoder!r}; choose from {', '.join(DECODERS)} "
                          f"(or the aliases {', '.join(personalize.DECODER_ALIASES)})")
-    overrides = {k: v for k, v in (("epochs", args.epochs), ("eval_every", args.eval_every)) if v is not None}
+    overrides = {k: getattr(args, k) for k in MAML_FLAGS if getattr(args, k) is not None}
+    if args.multi_step_loss:
+        overrides["multi_step_loss"] = True
     maml = dataclasses.replace(cfg.maml, **overrides)
     cfg = dataclasses.replace(cfg, decoder=decoder, maml=maml,
                               seeds=args.seeds if args.seeds is not None else cfg.seeds, devices=args.devices,
@@ -162,6 +164,30 @@ def cmd_personalize(args: argparse.Namespace) -> int:
         raise ValueError(f"--horizon-ms must be > 0, got {cfg.horizon_ms}")
     personalize.run(cfg, pathlib.Path(args.out), progress_factory=_Bar)
     return 0
+
+
+# MAMLConfig fields that `exolab personalize` takes as flags (--inner-lr-mode etc.; docs/s1_personalisation.md)
+MAML_FLAGS = ("epochs", "eval_every", "inner_optimizer", "inner_lr", "inner_steps", "inner_lr_mode", "rates_outer_lr",
+              "msl_epochs", "first_order_until", "adapt_only", "outer_clip", "outer_lr")
+
+
+def _maml_flags(p: argparse.ArgumentParser) -> None:
+    from learners.maml import ADAPT_ONLY, INNER_LR_MODES
+
+    g = p.add_argument_group("MAML's adaptation (defaults: the study's — 2 SGD steps at 3e-4, outer Adam 0.01)")
+    g.add_argument("--inner-optimizer", choices=("sgd", "adam"))
+    g.add_argument("--inner-lr", type=float, help="inner learning rate (the start of learned ones)")
+    g.add_argument("--inner-steps", type=int)
+    g.add_argument("--inner-lr-mode", choices=INNER_LR_MODES, help="fixed; per_param: learned per parameter "
+                   "(Meta-SGD); per_layer_step: learned per layer and step (MAML++'s LSLR)")
+    g.add_argument("--rates-outer-lr", type=float, help="outer Adam rate of the learned inner rates' logarithms")
+    g.add_argument("--multi-step-loss", action="store_true", help="MAML++'s multi-step query loss, annealed")
+    g.add_argument("--msl-epochs", type=int, help="epochs over which the multi-step loss anneals to the last step")
+    g.add_argument("--first-order-until", type=int, help="first-order meta-gradient for this many epochs, then "
+                   "second order (MAML++'s derivative-order annealing)")
+    g.add_argument("--adapt-only", choices=ADAPT_ONLY, help="head: adapt only the output layer (ANIL)")
+    g.add_argument("--outer-clip", type=float, help="clip the meta-gradient's global norm")
+    g.add_argument("--outer-lr", type=float, help="outer Adam learning rate")
 
 
 @_reports()
@@ -433,6 +459,7 @@ def build_parser() -> argparse.ArgumentParser:
     pz.add_argument("--decoder", default="attention", help="attention (default), bilstm, cnn_bilstm or ibpa")
     pz.add_argument("--epochs", type=int, help="outer epochs (default 100; 4000 with --full)")
     pz.add_argument("--eval-every", type=int, help="epochs between test evaluations (default 25; 100 --full)")
+    _maml_flags(pz)
     pz.add_argument("--seeds", type=int, help="random restarts run as one vmapped program (default 1; 5 --full)")
     pz.add_argument("--horizon-ms", type=float, help="time from the window's end to the last predicted sample "
                     "(default: the dataset's, see docs/s1_personalisation.md)")

@@ -82,6 +82,20 @@ def test_paired_comparison_of_identical_losses_is_no_difference_not_an_error():
     assert personalize.paired(lower, r, "after", "before")["better"] == "after"
 
 
+def test_cli_maml_flags_reach_the_config_and_bad_ones_are_refused(monkeypatch, tmp_path, capsys):
+    seen = []
+    monkeypatch.setattr(personalize, "run", lambda cfg, out, **kw: seen.append(cfg))
+    assert cli.main(["personalize", "--out", str(tmp_path), "--inner-optimizer", "adam", "--inner-steps", "10",
+                     "--inner-lr", "1e-3", "--inner-lr-mode", "per_layer_step", "--multi-step-loss", "--outer-clip",
+                     "1", "--adapt-only", "head", "--epochs", "7"]) == 0
+    m = seen[0].maml
+    assert (m.inner_optimizer, m.inner_steps, m.inner_lr, m.inner_lr_mode, m.multi_step_loss, m.outer_clip,
+            m.adapt_only, m.epochs) == ("adam", 10, 1e-3, "per_layer_step", True, 1.0, "head", 7)
+    assert m.outer_lr == MAMLConfig().outer_lr and m.first_order_until == 0  # untouched fields keep their defaults
+    assert cli.main(["personalize", "--out", str(tmp_path), "--outer-clip", "-1"]) == 2
+    assert "outer_clip" in capsys.readouterr().err
+
+
 def test_cli_rejects_unknown_decoder_and_bad_seeds(capsys):
     assert cli.main(["personalize", "--decoder", "transformer"]) == 2
     assert "unknown --decoder" in capsys.readouterr().err
