@@ -106,7 +106,8 @@ def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: i
     the previous record (per seed), and `evaluate(params)`. With a checkpointer, a run whose directory
     holds a checkpoint of the same `description` resumes from it; a different description is an error.
     `chunk`: the most epochs per jitted call (default `eval_every`; a chunk also ends at every record).
-    progress(epoch, epochs, record_or_None) is called for every epoch, after the chunk holding it has run.
+    progress(epoch, epochs, record_or_None) is called for every epoch once the chunk holding it has run (a chunk's
+    last epoch after its record and checkpoint, the others before them, as one call per epoch would order them).
     `mesh` (a `learners.sharding.device_mesh`) splits the S seeds over its devices (S must divide by their
     number). The chunk program is compiled before the first epoch runs: a MemoryError says so when it cannot
     fit its device (`learners.memory.check_fits`).
@@ -147,6 +148,9 @@ def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: i
         acc = sums if acc is None else jax.tree.map(jnp.add, acc, sums)
         n_acc += stop - epoch
         done, record = stop, None
+        if progress is not None:  # the chunk's inner epochs before its record and checkpoint, as one call each would
+            for e in range(epoch + 1, done):
+                progress(e, epochs, None)
         if done % eval_every == 0 or done == epochs:
             record = {"epoch": done} | {f"train/{k.split('/', 1)[1]}" if k.startswith("outer/") else k:
                                         (np.asarray(v) / n_acc).tolist() for k, v in acc.items()}
@@ -157,8 +161,7 @@ def train(learner, params0, ts, pools, norm, keys, *, epochs: int, eval_every: i
         if checkpointer is not None and record is not None and (checkpointer.due(done) or done == epochs):
             checkpointer.save(done, state, history, description)
         if progress is not None:
-            for e in range(epoch + 1, done + 1):
-                progress(e, epochs, record if e == done else None)
+            progress(done, epochs, record)
         epoch = done
     return state, history
 
