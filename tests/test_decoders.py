@@ -281,7 +281,7 @@ def test_decimate_window_takes_block_means_ending_at_the_last_sample():
 def test_decimated_recurrent_decoders_scan_fewer_steps_with_the_same_parameters(name, steps):
     """decimate 4 on W = 40: the LSTMs scan 10 steps (the CNN-BiLSTM's CNN then halves it twice: 10 → 5 → 3), not
     40 (10); shapes under vmap over tasks and windows, the description round trip, and the same parameter tree."""
-    full, dec = make_decoder(name, T, D), make_decoder(name, T, D, decimate=4)
+    full, dec = make_decoder(name, T, D, decimate=1), make_decoder(name, T, D, decimate=4)
     x = jax.random.normal(jax.random.PRNGKey(0), (W, C))
     params = dec.init(jax.random.PRNGKey(1), x)
     ref = full.init(jax.random.PRNGKey(1), x)
@@ -301,13 +301,20 @@ def test_decimated_recurrent_decoders_scan_fewer_steps_with_the_same_parameters(
 
 @pytest.mark.parametrize("name", ["bilstm", "cnn_bilstm", "parallel_cnn_lstm"])
 def test_decimate_one_is_the_full_rate_network_exactly(name):
+    """decimate=1 against the module as it was before the option (its field left at the class default)."""
+    from learners.networks import decoders
+
     x, _ = _sine_task(jax.random.PRNGKey(3), 2)
-    dec, one = make_decoder(name, T, D), make_decoder(name, T, D, decimate=1)
-    params = dec.init(jax.random.PRNGKey(0), x[0])
+    one = make_decoder(name, T, D, decimate=1)
+    kw = {"use_cnn": True} if name == "cnn_bilstm" else {}
+    module = {"cnn_bilstm": decoders.BiLSTM}.get(name, decoders._MODULES[name])(horizon=T, out_dim=D,
+                                                                                   conv=one.module.conv, **kw)
+    assert module.decimate == 1 and one.describe()["decimate"] == 1
+    params = one.init(jax.random.PRNGKey(0), x[0])
     np.testing.assert_array_equal(jax.jit(jax.vmap(lambda w: one.apply(params, w)))(x),
-                                  jax.jit(jax.vmap(lambda w: dec.apply(params, w)))(x))
+                                  jax.jit(jax.vmap(lambda w: module.apply(params, w)))(x))
     assert str(jax.make_jaxpr(lambda w: one.apply(params, w))(x[0])) == str(
-        jax.make_jaxpr(lambda w: dec.apply(params, w))(x[0]))
+        jax.make_jaxpr(lambda w: module.apply(params, w))(x[0]))
 
 
 def test_decimate_is_checked_and_only_for_the_recurrent_decoders():
@@ -337,6 +344,8 @@ def test_a_decimated_decoder_exports_and_its_description_rebuilds_it(tmp_path):
 def test_a_recurrent_decoder_given_no_decimate_takes_the_default_and_records_it(monkeypatch):
     from learners.networks import decoders
 
+    assert decoders.DEFAULT_DECIMATE == {"bilstm": 10, "cnn_bilstm": 10}  # measured: docs/s1_personalisation.md
+    assert "decimate" not in make_decoder("parallel_cnn_lstm", T, D).hparams
     monkeypatch.setattr(decoders, "DEFAULT_DECIMATE", {"bilstm": 10})
     dec = make_decoder("bilstm", T, D)
     assert dec.module.decimate == 10 and dec.describe()["decimate"] == 10

@@ -347,8 +347,11 @@ def default_unroll() -> int:
     return 8 if jax.default_backend() == "gpu" else 1  # "gpu" for CUDA and ROCm alike
 
 
-# the recurrent decoders' `decimate` when none is given (recorded in hparams when not 1); see docs/s1_personalisation.md
-DEFAULT_DECIMATE: dict[str, int] = {}
+# The recurrent decoders' `decimate` when none is given (recorded in hparams when not 1). Measured with
+# `benchmarks/decimation_losses.py` (docs/s1_personalisation.md, decimated recurrent decoders): at 10 the Bi-LSTM's
+# and CNN-Bi-LSTM's MAML losses stayed within seed noise; the parallel CNN-LSTM's rose 1.3 % (consistent over
+# the test tasks), so it keeps the full rate.
+DEFAULT_DECIMATE: dict[str, int] = {"bilstm": 10, "cnn_bilstm": 10}
 
 
 def make_decoder(name: str, horizon: int, out_dim: int, residual=(), prior=(), **hparams) -> Decoder:
