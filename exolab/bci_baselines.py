@@ -76,8 +76,9 @@ def plot_confusions(out: pathlib.Path, classes) -> None:
     from exolab import bci_plots
 
     mats = json.loads((out / "baselines.json").read_text())["confusion"]
+    keys = {k: k.rsplit("/", 1) for k in mats}  # "<report>/<method>"; a report may hold a "/" ("pooled 80/20")
     bci_plots.confusions(out / "confusion_baselines.png", {
-        f"{k.split('/')[0]}\n{EB.LABELS[k.split('/')[1]]}": np.array(v) for k, v in mats.items()}, "", classes)
+        f"{keys[k][0]}\n{EB.LABELS[keys[k][1]]}": np.array(v) for k, v in mats.items()}, "", classes)
 
 
 def table(rows: list[dict], nulls: dict, n_perm: int) -> str:

@@ -104,8 +104,9 @@ def test_baselines_never_fit_on_test_trials(protocol, monkeypatch, tmp_path):
         x = t.x.copy()
         x[f.test] = np.nan
         poisoned = EEG.Trials(x, t.y, t.rejected, t.subject, t.session)
-        rows = bci_baselines.run(poisoned, 160.0, {protocol: [f]}, tmp_path, n_perm=2)
+        rows = bci_baselines.run(poisoned, 160.0, {protocol: [f]}, tmp_path, n_perm=2, classes=("a", "b", "c", "d"))
         assert {r["n_test"] for r in rows} == {f.test.size}
+    assert (tmp_path / "confusion_baselines.png").is_file()
 
 
 def test_causal_filtering_never_looks_ahead():
