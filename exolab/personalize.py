@@ -190,7 +190,8 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
         log(f"{name}: {mc.epochs} epochs in {time.perf_counter() - t:.0f} s (this process)")
 
     scratch = make_maml(dataclasses.replace(mc, inner_optimizer="adam", inner_lr=cfg.scratch_lr,
-                                            inner_steps=cfg.scratch_steps), predict)
+                                            inner_steps=cfg.scratch_steps, inner_lr_mode="fixed",
+                                            rates_outer_lr=None, adapt_only="all", head=()), predict)
     scratch_eval = make_evaluator(scratch, ts, pools, norm, jax.random.fold_in(key, 2), meta["targets_in_rad"])
     final = {
         "maml": _pick(histories["maml"][-1], "after"),
@@ -222,7 +223,7 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
     from exolab import personalize_plots
 
     plots = [personalize_plots.curves(histories, out / "curves.png", meta),
-             personalize_plots.prediction(dec, adapted, meta_params, ts, split, st, meta,
+             personalize_plots.prediction(dec, adapted, maml.network(meta_params), ts, split, st, meta,
                                           out / "prediction.png")]
     summary = format_summary(results)
     export.atomic_write(out / "summary.md", (summary + "\n").encode())
@@ -321,7 +322,8 @@ def _adapt_and_time(maml, dec, params, ts, split, st, key) -> tuple[Any, dict]:
     x, y, w = ep.support_x[0], ep.support_y[0], ep.query_x[0, 0]
     out = {}
     adapted = adapt(params, x, y)
-    for name, f, args in (("adaptation_ms", adapt, (params, x, y)), ("inference_ms", infer, (params, w))):
+    for name, f, args in (("adaptation_ms", adapt, (params, x, y)),
+                          ("inference_ms", infer, (maml.network(params), w))):
         jax.block_until_ready(f(*args))
         n, t = 0, time.perf_counter()
         while n < 3 or time.perf_counter() - t < 1.0:
