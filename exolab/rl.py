@@ -20,7 +20,7 @@ import numpy as np
 
 from learners import export, qppo
 from learners.checkpoint import Checkpointer
-from learners.ppo import PPOConfig, make_inference_fn, make_train
+from learners.ppo import PPOConfig, legacy_config, make_inference_fn, make_train
 from learners.qppo import QPPOConfig
 from learners.rl_eval import episode_returns
 from tasks.rl import make
@@ -29,18 +29,20 @@ from tasks.rl.lap_reach import REGIONS, LapReach
 
 ENV_CHOICES = ("cartpole", "mountaincar", "fes", "lap_reach", "car_nav")
 
+# The published S3/S4 results were produced with the earlier PPO behaviour (`learners.ppo.LEGACY`); they keep it
+# until they are rerun with the Brax-matching defaults (docs/ppo_vs_brax.md).
 DEFAULTS: dict[str, PPOConfig] = {
-    "cartpole": PPOConfig(num_envs=4, num_steps=128, total_timesteps=300_000),
-    "mountaincar": PPOConfig(num_envs=16, num_steps=128, total_timesteps=1_000_000, ent_coef=0.01),
+    "cartpole": legacy_config(num_envs=4, num_steps=128, total_timesteps=300_000),
+    "mountaincar": legacy_config(num_envs=16, num_steps=128, total_timesteps=1_000_000, ent_coef=0.01),
     # the study's 2×10 tanh Gaussian policy; one 60-step episode per environment per iteration
-    "fes": PPOConfig(num_envs=64, num_steps=60, total_timesteps=1_000_000, lr=1e-3, actor_hidden=(10, 10),
-                     ent_coef=0.0, update_epochs=10, clip_value=False, init_log_std=-0.5),
-    "lap_reach": PPOConfig(num_envs=256, num_steps=128, total_timesteps=5_000_000, lr=3e-4, ent_coef=0.0,
-                           update_epochs=4, num_minibatches=8, clip_value=False, reward_scale=0.05,
-                           gamma=0.99, actor_hidden=(256, 256), critic_hidden=(256, 256)),
-    "car_nav": PPOConfig(num_envs=256, num_steps=64, total_timesteps=5_000_000, lr=3e-4, ent_coef=0.0,
-                         num_minibatches=8, clip_value=False, reward_scale=0.1, actor_hidden=(256, 256),
-                         critic_hidden=(256, 256)),
+    "fes": legacy_config(num_envs=64, num_steps=60, total_timesteps=1_000_000, lr=1e-3, actor_hidden=(10, 10),
+                         ent_coef=0.0, update_epochs=10, clip_value=False, init_log_std=-0.5),
+    "lap_reach": legacy_config(num_envs=256, num_steps=128, total_timesteps=5_000_000, lr=3e-4, ent_coef=0.0,
+                               update_epochs=4, num_minibatches=8, clip_value=False, reward_scale=0.05,
+                               gamma=0.99, actor_hidden=(256, 256), critic_hidden=(256, 256)),
+    "car_nav": legacy_config(num_envs=256, num_steps=64, total_timesteps=5_000_000, lr=3e-4, ent_coef=0.0,
+                             num_minibatches=8, clip_value=False, reward_scale=0.1, actor_hidden=(256, 256),
+                             critic_hidden=(256, 256)),
 }
 
 

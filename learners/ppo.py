@@ -8,8 +8,18 @@
   `PPO.hparams`) to run many trainings as one program. `run` is the host loop for one training: progress,
   orbax checkpoints and resume sit outside the compiled chunks, as in Brax's `ppo/train.py`.
 
-Episodes end where the environment says (`state.done`); finished environments are reset with fresh keys.
-Time-limit endings (`info["truncation"]`) are bootstrapped with V of the final observation.
+Episodes end where the environment says (`state.done`); finished environments restart from fresh reset states,
+drawn once per iteration (`reset_every_step=False`: one `reset` per environment per rollout, so a second ending
+within one rollout reuses that state, as Brax's `AutoResetWrapper` always does) or at every step (the earlier
+behaviour, a `reset` of every environment at every step).
+Time-limit endings (`info["truncation"]`) are bootstrapped with V of the final observation (`truncation=
+"bootstrap"`) or masked out of the loss as Brax's `compute_gae` does (`"mask"`).
+
+The defaults follow Brax's `ppo.train` / `ppo/losses.py` (0.14.2) in the algorithm's choices (docs/ppo_vs_brax.md
+lists every difference and what was measured): a tanh-squashed normal with a state-dependent softplus std,
+no value clipping, no gradient clipping, a constant learning rate, Adam's eps 1e-8, GAE over `unroll_length`
+segments recomputed with the current critic in every minibatch. `LEGACY` holds the earlier (purejaxrl-style)
+behaviour, which the published S3/S4 results were produced with.
 """
 
 from __future__ import annotations
@@ -37,20 +47,34 @@ class PPOConfig:
     gae_lambda: float = 0.95
     clip_eps: float = 0.2
     clip_eps_final: float | None = None  # linear decay of the clip ratio to this (None: constant)
-    clip_value: bool = True
+    clip_value: bool = False  # clip V's change to ±clip_eps around the rollout's V (Brax: off)
     ent_coef: float = 0.01
     vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
+    max_grad_norm: float | None = None  # global-norm gradient clipping (Brax: None)
     lr: float = 2.5e-4
-    anneal_lr: bool = True  # linear decay to 0
+    anneal_lr: bool = False  # linear decay to 0 (Brax: constant)
+    adam_eps: float = 1e-8  # Brax: optax.adam's default
     target_kl: float | None = None  # stop an iteration's epochs once the epoch's mean KL exceeds it
     target_kl_final: float | None = None  # linear decay of the KL threshold to this
     normalize_obs: bool = True
+    obs_stats_first: bool = True  # fold the rollout's observations into the statistics before the epochs (Brax)
+    obs_clip: float | None = None  # clip normalised observations to ±obs_clip (Brax: no clip)
     reward_scale: float = 1.0
     actor_hidden: tuple[int, ...] = (64, 64)
     critic_hidden: tuple[int, ...] = (64, 64)
     activation: str = "tanh"
-    init_log_std: float = 0.0
+    weight_init: str = "lecun_uniform"  # or "orthogonal" (purejaxrl, 0.01-scaled policy output)
+    distribution: str = "tanh_normal"  # or "normal" (state-independent log-std, action clipped)
+    init_log_std: float = 0.0  # "normal" only
+    unroll_length: int | None = None  # GAE segments of this many steps (must divide num_steps); None: num_steps
+    recompute_gae: bool = True  # GAE with the current critic in every minibatch (Brax) instead of once per rollout
+    reset_every_step: bool = False  # draw fresh reset states at every step instead of once per rollout
+    truncation: str = "bootstrap"  # time limits: "bootstrap" with V(final obs), or "mask" (Brax's default)
+    advantage: str = "gae"  # "gae": A = Σ(γλ)^l δ; "brax": A = r + γ v_λ(s') − V(s) (Brax's compute_gae)
+
+    @property
+    def segment(self) -> int:
+        return self.unroll_length or self.num_steps
 
     @property
     def batch_size(self) -> int:
@@ -67,6 +91,34 @@ class PPOConfig:
         for name in ("num_envs", "num_steps", "update_epochs", "num_minibatches", "total_timesteps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_steps % self.segment:
+            raise ValueError(f"unroll_length = {self.unroll_length} does not divide num_steps = {self.num_steps}")
+        if (self.batch_size // self.segment) % self.num_minibatches:
+            raise ValueError(f"the {self.batch_size // self.segment} segments of {self.segment} steps do not divide "
+                             f"into num_minibatches = {self.num_minibatches}")
+        for name, allowed in (("truncation", ("bootstrap", "mask")), ("advantage", ("gae", "brax"))):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+
+
+# The earlier behaviour (purejaxrl-style), kept for the published S3/S4 results: `legacy_config(...)`.
+LEGACY: dict = dict(clip_value=True, max_grad_norm=0.5, anneal_lr=True, adam_eps=1e-5, obs_stats_first=False,
+                    obs_clip=10.0, weight_init="orthogonal", distribution="normal", recompute_gae=False,
+                    reset_every_step=True)
+
+# Brax 0.14.2 `ppo.train`'s own choices beyond the shared hyper-parameters: what `train` does by default.
+BRAX: dict = dict(clip_eps=0.3, truncation="mask", advantage="brax", actor_hidden=(32,) * 4,
+                  critic_hidden=(256,) * 5, activation="swish")
+
+
+def legacy_config(**overrides) -> PPOConfig:
+    """A config with the earlier behaviour (`LEGACY`) and `overrides`."""
+    return PPOConfig(**{**LEGACY, **overrides})
+
+
+def brax_config(**overrides) -> PPOConfig:
+    """A config that does what Brax's `ppo.train` does by default (`BRAX`), with `overrides`."""
+    return PPOConfig(**{**BRAX, **overrides})
 
 
 @struct.dataclass
@@ -89,8 +141,9 @@ class RunningStats:
         m2 = self.var * self.count + b_var * n + delta**2 * self.count * n / tot
         return RunningStats(self.mean + delta * n / tot, m2 / tot, tot)
 
-    def normalize(self, x: jax.Array) -> jax.Array:
-        return jnp.clip((x - self.mean) / jnp.sqrt(self.var + 1e-8), -10.0, 10.0)
+    def normalize(self, x: jax.Array, clip: float | None = 10.0) -> jax.Array:
+        z = (x - self.mean) / jnp.sqrt(self.var + 1e-8)
+        return z if clip is None else jnp.clip(z, -clip, clip)
 
 
 @struct.dataclass
@@ -106,7 +159,8 @@ class TrainState:
 
 
 def gae(rewards, values, dones, last_value, gamma, lam):
-    """Generalised advantage estimates and value targets over a (T, N) rollout."""
+    """Generalised advantage estimates and value targets over a (T, N) rollout: `dones` cut both the bootstrap
+    and the accumulation (time-limit rewards must already carry γ V(final obs))."""
 
     def step(carry, x):
         adv, next_v = carry
@@ -119,24 +173,65 @@ def gae(rewards, values, dones, last_value, gamma, lam):
     return adv, adv + values
 
 
-def compute_ppo_loss(params, batch, *, actor, critic, policy, clip_eps, vf_coef, ent_coef, clip_value=True):
-    """Clipped-surrogate PPO loss on a minibatch. batch: obs (B, O), action (B, A) or (B,), logp/value/adv/target (B,).
+def segment_gae(truncation, termination, rewards, values, bootstrap_value, gamma, lam, *, advantage="gae"):
+    """(value targets v_λ, advantages) over (T, B) segments, as Brax's `ppo.losses.compute_gae`: a termination cuts
+    the bootstrap and the accumulation, a truncation zeroes its step's δ and advantage and cuts the accumulation
+    (the step is masked; bootstrapping instead means adding γ V(final obs) to its reward and passing it as a
+    termination). advantage "gae": A_t = v_λ,t − V_t; "brax": A_t = r_t + γ(1 − term_t) v_λ,t+1 − V_t."""
+    mask = 1.0 - truncation
+    v_next = jnp.concatenate([values[1:], bootstrap_value[None]], 0)
+    deltas = (rewards + gamma * (1.0 - termination) * v_next - values) * mask
+
+    def step(acc, x):
+        m, d, term = x
+        acc = d + gamma * (1.0 - term) * m * lam * acc
+        return acc, acc
+
+    _, vs_minus_v = jax.lax.scan(step, jnp.zeros_like(bootstrap_value), (mask, deltas, termination), reverse=True)
+    vs = vs_minus_v + values
+    if advantage == "brax":
+        vs_next = jnp.concatenate([vs[1:], bootstrap_value[None]], 0)
+        adv = (rewards + gamma * (1.0 - termination) * vs_next - values) * mask
+    else:
+        adv = vs_minus_v
+    return jax.lax.stop_gradient(vs), jax.lax.stop_gradient(adv)
+
+
+def compute_ppo_loss(params, batch, key=None, *, actor, critic, policy, clip_eps, vf_coef, ent_coef,
+                     clip_value=False, gae_kw=None, normalize=None):
+    """Clipped-surrogate PPO loss on a minibatch.
+
+    batch, with advantages given: obs (B, O), action (B, A) or (B,), logp/value/adv/target (B,).
+    batch, without "adv" (`gae_kw`: a dict of gamma, lam, advantage): segments obs (B, L, O), next_obs (B, O) (after the
+    segment's last step), action, logp, value, reward, termination, truncation (B, L); the targets and advantages
+    are recomputed with the current critic (Brax's loss). `normalize(obs)` applies observation statistics
+    (identity if None). `key` draws the tanh-normal entropy sample.
 
     Returns (loss, metrics) with metrics policy_loss, value_loss, entropy, approx_kl, clip_frac.
     """
-    dist = actor.apply(params["actor"], batch["obs"])
+    norm = (lambda o: o) if normalize is None else normalize
+    obs = norm(batch["obs"])
+    dist = actor.apply(params["actor"], obs)
+    v = critic.apply(params["critic"], obs)
+    if "adv" in batch:
+        adv_raw, target = batch["adv"], batch["target"]
+    else:
+        swap = lambda x: jnp.swapaxes(x, 0, 1)  # (B, L) -> (L, B)
+        boot = critic.apply(params["critic"], norm(batch["next_obs"]))
+        target, adv_raw = segment_gae(swap(batch["truncation"]), swap(batch["termination"]), swap(batch["reward"]),
+                                      swap(v), boot, gae_kw["gamma"], gae_kw["lam"], advantage=gae_kw["advantage"])
+        target, adv_raw = swap(target), swap(adv_raw)
     logp = policy.log_prob(dist, batch["action"])
     log_ratio = logp - batch["logp"]
     ratio = jnp.exp(log_ratio)
-    adv = (batch["adv"] - batch["adv"].mean()) / (batch["adv"].std() + 1e-8)
+    adv = (adv_raw - adv_raw.mean()) / (adv_raw.std() + 1e-8)
     pg = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - clip_eps, 1 + clip_eps) * adv))
-    v = critic.apply(params["critic"], batch["obs"])
-    v_err = (v - batch["target"]) ** 2
+    v_err = (v - target) ** 2
     if clip_value:
         v_clip = batch["value"] + jnp.clip(v - batch["value"], -clip_eps, clip_eps)
-        v_err = jnp.maximum(v_err, (v_clip - batch["target"]) ** 2)
+        v_err = jnp.maximum(v_err, (v_clip - target) ** 2)
     v_loss = 0.5 * jnp.mean(v_err)
-    ent = jnp.mean(policy.entropy(dist))
+    ent = jnp.mean(policy.entropy(dist, key))
     loss = pg + vf_coef * v_loss - ent_coef * ent
     metrics = {"policy_loss": pg, "value_loss": v_loss, "entropy": ent,
                "approx_kl": jnp.mean((ratio - 1) - log_ratio),
@@ -157,8 +252,10 @@ class PPO:
         self.discrete = bool(getattr(env, "discrete", False))
         self.actor, self.critic, self.policy = make_ppo_networks(
             env.action_size, self.discrete, config.actor_hidden, config.critic_hidden, config.activation,
-            config.init_log_std)
-        self._tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.scale_by_adam(eps=1e-5))
+            config.init_log_std, config.distribution, config.weight_init)
+        adam = optax.scale_by_adam(eps=config.adam_eps)
+        self._tx = adam if config.max_grad_norm is None else optax.chain(
+            optax.clip_by_global_norm(config.max_grad_norm), adam)
         self._init_jit = jax.jit(self.init)
         self._iterate_jit = jax.jit(self.iterate, static_argnums=1)
 
@@ -180,7 +277,7 @@ class PPO:
                           key, jnp.zeros((), jnp.int32), jnp.zeros(c.num_envs), nan)
 
     def _normalize(self, stats: RunningStats, obs):
-        return stats.normalize(obs) if self.config.normalize_obs else obs
+        return stats.normalize(obs, self.config.obs_clip) if self.config.normalize_obs else obs
 
     def _decay(self, start, final, frac):
         return start if final is None else start + (final - start) * frac
@@ -195,11 +292,15 @@ class PPO:
 
     def rollout(self, ts: TrainState, hp: dict):
         """`num_steps` vectorised steps. Returns ((env_state, key, ep_return, last_return), traj) with traj
-        (T, N, ...) of obs (normalised), raw_obs, raw_next_obs (before any reset), action, logp, value,
-        reward (scaled, truncations bootstrapped), done, terminal (done and not a truncation)."""
+        (T, N, ...) of obs (normalised), raw_obs, raw_next_obs (before any reset), action (the policy's: pre-tanh
+        for "tanh_normal"), logp, value, reward (scaled; with truncation "bootstrap", truncations bootstrapped),
+        raw_reward (scaled), done, terminal (done and not a truncation), truncation."""
         c, env, policy = self.config, self.env, self.policy
         norm = lambda o: self._normalize(ts.obs_stats, o)
         v_fn = lambda o: self.critic.apply(ts.params["critic"], o)
+
+        pool = None if c.reset_every_step else jax.vmap(env.reset)(
+            jax.random.split(jax.random.fold_in(ts.key, 7), c.num_envs))
 
         def env_step(carry, _):
             env_state, key, ep_ret, last_ret = carry
@@ -208,44 +309,55 @@ class PPO:
             dist = self.actor.apply(ts.params["actor"], obs)
             action = policy.sample(dist, k_act)
             logp, value = policy.log_prob(dist, action), v_fn(obs)
-            nxt = jax.vmap(env.step)(env_state, action if self.discrete else jnp.clip(action, -1.0, 1.0))
+            nxt = jax.vmap(env.step)(env_state, policy.postprocess(action))
             trunc = nxt.info["truncation"]
-            reward = c.reward_scale * nxt.reward + hp["gamma"] * trunc * v_fn(norm(nxt.obs))
+            reward = c.reward_scale * nxt.reward
+            if c.truncation == "bootstrap":
+                reward = reward + hp["gamma"] * trunc * v_fn(norm(nxt.obs))
             done = nxt.done
-            fresh = jax.vmap(env.reset)(jax.random.split(k_reset, c.num_envs))
+            fresh = jax.vmap(env.reset)(jax.random.split(k_reset, c.num_envs)) if c.reset_every_step else pool
             ep_ret = ep_ret + nxt.reward
             last_ret = jnp.where(done > 0, ep_ret, last_ret)
             ep_ret = jnp.where(done > 0, 0.0, ep_ret)
             tr = {"obs": obs, "raw_obs": env_state.obs, "raw_next_obs": nxt.obs, "action": action, "logp": logp,
                   "value": value, "reward": reward, "raw_reward": c.reward_scale * nxt.reward, "done": done,
-                  "terminal": done * (1.0 - trunc)}
+                  "terminal": done * (1.0 - trunc), "truncation": trunc}
             return (_where(done > 0, fresh, nxt), key, ep_ret, last_ret), tr
 
         return jax.lax.scan(env_step, (ts.env_state, ts.key, ts.ep_return, ts.last_return), None,
                             length=c.num_steps)
 
-    def ppo_epochs(self, params, opt_state, batch: dict, key, hp: dict, lr, clip_eps, kl_max, epochs: int):
-        """`epochs` passes of `num_minibatches` clipped-surrogate steps over batch (B, ...), stopping once an
-        epoch's mean KL exceeds kl_max. Returns (params, opt_state, metrics averaged, epochs_run summed)."""
+    def ppo_epochs(self, params, opt_state, batch: dict, key, hp: dict, lr, clip_eps, kl_max, epochs: int,
+                   stats: RunningStats | None = None):
+        """`epochs` passes of `num_minibatches` clipped-surrogate steps over batch (B, ...) (reshuffled each
+        epoch), stopping once an epoch's mean KL exceeds kl_max. With `recompute_gae` the batch holds segments
+        (see `compute_ppo_loss`) and obs are normalised with `stats` in the loss. Returns (params, opt_state,
+        metrics averaged, epochs_run summed)."""
         c, policy = self.config, self.policy
         size = jax.tree.leaves(batch)[0].shape[0]
         loss_fn = jax.value_and_grad(compute_ppo_loss, has_aux=True)
+        gae_kw = None if "adv" in batch else {"gamma": hp["gamma"], "lam": hp["gae_lambda"],
+                                              "advantage": c.advantage}
+        normalize = None if stats is None else (lambda o: self._normalize(stats, o))
 
         def epoch(carry, k):
             params, opt_state, stopped = carry
-            perm = jax.random.permutation(k, size)
+            k_perm, k_ent = k, jax.random.fold_in(k, 1)
+            perm = jax.random.permutation(k_perm, size)
             mbs = jax.tree.map(lambda x: x[perm].reshape((c.num_minibatches, -1) + x.shape[1:]), batch)
 
-            def minibatch(carry, mb):
+            def minibatch(carry, xs):
                 params, opt_state = carry
-                (_, m), g = loss_fn(params, mb, actor=self.actor, critic=self.critic, policy=policy,
+                mb, k_mb = xs
+                (_, m), g = loss_fn(params, mb, k_mb, actor=self.actor, critic=self.critic, policy=policy,
                                     clip_eps=clip_eps, vf_coef=hp["vf_coef"], ent_coef=hp["ent_coef"],
-                                    clip_value=c.clip_value)
+                                    clip_value=c.clip_value, gae_kw=gae_kw, normalize=normalize)
                 u, new_opt = self._tx.update(g, opt_state, params)
                 new_params = optax.apply_updates(params, jax.tree.map(lambda x: -lr * x, u))
                 return (_where(stopped, params, new_params), _where(stopped, opt_state, new_opt)), m
 
-            (params, opt_state), m = jax.lax.scan(minibatch, (params, opt_state), mbs)
+            (params, opt_state), m = jax.lax.scan(minibatch, (params, opt_state),
+                                                  (mbs, jax.random.split(k_ent, c.num_minibatches)))
             m = jax.tree.map(jnp.mean, m)
             m["epochs_run"] = 1.0 - stopped.astype(jnp.float32)
             if kl_max is not None:
@@ -261,22 +373,54 @@ class PPO:
         ret = jnp.where(seen.any(), jnp.nansum(last_ret) / jnp.maximum(seen.sum(), 1), jnp.nan)
         return {"episode_return": ret, "env_steps": (ts.update + 1) * self.config.batch_size}
 
+    def segments(self, traj: dict) -> dict:
+        """The rollout (T, N, ...) as (T / L · N, L, ...) segments of `unroll_length` L steps, each with the raw
+        observation after its last step (`next_obs`, (S, O)); truncations are terminations under "bootstrap"."""
+        c = self.config
+        T, N, L = c.num_steps, c.num_envs, c.segment
+
+        def seg(x):
+            x = x.reshape((T // L, L, N) + x.shape[2:])
+            return jnp.swapaxes(x, 1, 2).reshape((T // L * N, L) + x.shape[3:])
+
+        boot = c.truncation == "bootstrap"
+        out = {"obs": seg(traj["raw_obs"]), "action": seg(traj["action"]), "logp": seg(traj["logp"]),
+               "value": seg(traj["value"]), "reward": seg(traj["reward"]),
+               "termination": seg(traj["done"] if boot else traj["terminal"]),
+               "truncation": seg(jnp.zeros_like(traj["done"]) if boot else traj["truncation"])}
+        out["next_obs"] = seg(traj["raw_next_obs"])[:, -1]
+        return out
+
     def update(self, ts: TrainState, hp: dict | None = None) -> tuple[TrainState, dict]:
-        """One iteration: rollout, GAE, minibatch epochs. Returns (ts, metrics of scalars)."""
+        """One iteration: rollout, (observation statistics,) GAE, minibatch epochs. Returns (ts, scalar metrics)."""
         c = self.config
         hp = self.hparams if hp is None else hp
         lr, clip_eps, kl_max = self.schedule(ts, hp)
         (env_state, key, ep_ret, last_ret), traj = self.rollout(ts, hp)
-        last_v = self.critic.apply(ts.params["critic"], self._normalize(ts.obs_stats, env_state.obs))
-        adv, target = gae(traj["reward"], traj["value"], traj["done"], last_v, hp["gamma"], hp["gae_lambda"])
-        batch = {k: traj[k].reshape((c.batch_size,) + traj[k].shape[2:]) for k in ("obs", "action", "logp", "value")}
-        batch["adv"], batch["target"] = adv.reshape(-1), target.reshape(-1)
+        new_stats = ts.obs_stats.update(traj["raw_obs"].reshape((c.batch_size, -1))) if c.normalize_obs \
+            else ts.obs_stats
+        loss_stats = new_stats if c.obs_stats_first else ts.obs_stats
+        seg = self.segments(traj)
+        if c.recompute_gae:
+            batch = seg
+        else:
+            v = self.critic.apply(ts.params["critic"], self._normalize(ts.obs_stats, seg["obs"]))
+            boot = self.critic.apply(ts.params["critic"], self._normalize(ts.obs_stats, seg["next_obs"]))
+            sw = lambda x: jnp.swapaxes(x, 0, 1)
+            target, adv = segment_gae(sw(seg["truncation"]), sw(seg["termination"]), sw(seg["reward"]), sw(v), boot,
+                                      hp["gamma"], hp["gae_lambda"], advantage=c.advantage)
+            # back to the rollout's (T, N) order, flattened time-major as the single transitions are shuffled
+            T, N, L = c.num_steps, c.num_envs, c.segment
+            unseg = lambda x: jnp.swapaxes(sw(x).reshape((T // L, N, L)), 1, 2).reshape(-1)
+            batch = {k: traj[k].reshape((c.batch_size,) + traj[k].shape[2:]) for k in ("raw_obs", "action", "logp",
+                                                                                      "value")}
+            batch["obs"] = batch.pop("raw_obs")
+            batch["adv"], batch["target"] = unseg(adv), unseg(target)
         key, k_epochs = jax.random.split(key)
         params, opt_state, metrics = self.ppo_epochs(ts.params, ts.opt_state, batch, k_epochs, hp, lr, clip_eps,
-                                                     kl_max, c.update_epochs)
+                                                     kl_max, c.update_epochs, stats=loss_stats)
         metrics |= self.episode_metrics(ts, last_ret)
-        stats = ts.obs_stats.update(traj["raw_obs"].reshape((c.batch_size, -1))) if c.normalize_obs else ts.obs_stats
-        return TrainState(params, opt_state, stats, env_state, key, ts.update + 1, ep_ret, last_ret), metrics
+        return TrainState(params, opt_state, new_stats, env_state, key, ts.update + 1, ep_ret, last_ret), metrics
 
     def iterate(self, ts: TrainState, n: int, hp: dict | None = None) -> tuple[TrainState, dict]:
         """`n` iterations as one scan; metrics stacked (n,)."""
@@ -338,7 +482,7 @@ def make_inference_fn(ppo: PPO, deterministic: bool = True):
         def fn(obs, key=None):
             dist = ppo.actor.apply(params["actor"], ppo._normalize(obs_stats, obs))
             a = ppo.policy.mode(dist) if deterministic or key is None else ppo.policy.sample(dist, key)
-            return a if ppo.discrete else jnp.clip(a, -1.0, 1.0)
+            return ppo.policy.postprocess(a)
 
         return fn
 

@@ -26,12 +26,12 @@ import optax
 from flax import struct
 
 from learners.networks.policies import MLP
-from learners.ppo import PPO, PPOConfig, TrainState, run_loop
+from learners.ppo import PPO, PPOConfig, TrainState, legacy_config, run_loop
 
 
 @dataclasses.dataclass(frozen=True)
 class QPPOConfig:
-    ppo: PPOConfig = PPOConfig(
+    ppo: PPOConfig = legacy_config(  # the PPO behaviour its published results were produced with
         num_envs=5, num_steps=1400, total_timesteps=1000 * 5 * 1400, update_epochs=30, num_minibatches=4,
         gamma=0.99, gae_lambda=0.95, clip_eps=0.1, clip_eps_final=0.02, target_kl=100.0, target_kl_final=0.02,
         lr=3e-4, ent_coef=0.0, clip_value=False, actor_hidden=(256, 256, 256), critic_hidden=(256, 256, 256))
@@ -137,7 +137,7 @@ class QPPO:
 
     def _env_action(self, a):
         """What the environment gets (and Q, the model and the buffer see): clipped, or the index."""
-        return a if self.discrete else jnp.clip(a, -1.0, 1.0)
+        return self.ppo.policy.postprocess(a)
 
     def _features(self, a):
         return jax.nn.one_hot(a, self.env.action_size) if self.discrete else a
