@@ -4,7 +4,9 @@ Each configuration meta-trains one decoder by MAML with all seeds as one vmapped
 `configs/<name>.json` (written atomically) with the final test loss per seed and the learning curve;
 a rerun skips configurations already stored. A configuration that fails (out of memory, invalid
 N/K for the split) is stored as N/A with the reason. At the end: results.csv, table.md (mean ± SD over
-seeds of the final evaluation query MSE after adaptation), heatmap.png and curves/<name>.png.
+seeds of the final evaluation query MSE after adaptation), statistics.md (with ≥ 2 seeds: the study's one-way
+ANOVA per factor with Tukey HSD, paired t before/after adaptation with Bonferroni and Cohen's d;
+`exolab.sweep_stats`), heatmap.png and curves/<name>.png.
 
 `group` trains several configurations of one decoder as one `learners.maml_grid.GridMAML` program (the
 same episodes and losses as their own runs): "ways" groups the N values of each (decoder, K), "all"
@@ -196,6 +198,11 @@ def write_outputs(out: pathlib.Path, records: list[dict], decoders, ways, shots)
         for n in ways:
             md.append(f"| {SHORT.get(d, d)} | {n} | " + " | ".join(_cell(by[(d, n, k)]) for k in shots) + " |")
     atomic_write(out / "table.md", ("\n".join(md) + "\n").encode())
+    ok = [r for r in records if r["status"] == "ok"]
+    if ok and min(np.size(r["final_mse"]) for r in ok) >= 2:  # the study's statistics need ≥ 2 seeds
+        from exolab.sweep_stats import format_statistics
+
+        atomic_write(out / "statistics.md", format_statistics(records).encode())
 
     fig, axes = plt.subplots(1, len(decoders), figsize=(3.2 * len(decoders) + 1, 3.2), squeeze=False)
     grid = np.array([[[np.mean(by[(d, n, k)]["final_mse"]) if by[(d, n, k)]["status"] == "ok" else np.nan

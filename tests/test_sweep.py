@@ -36,6 +36,8 @@ def test_sweep_writes_table_marks_impossible_configs_and_skips_done(tmp_path, mo
     csv = (tmp_path / "results.csv").read_text().splitlines()
     assert len(csv) == 4 and csv[1].startswith("bilstm,2,1,2,2,ok")
     assert (tmp_path / "heatmap.png").stat().st_size > 5000 and (tmp_path / "curves" / "bilstm_2way_1shot.png").exists()
+    stats = (tmp_path / "statistics.md").read_text()  # the study's tests: shots is the only factor that varies
+    assert "**shots**" in stats and "**ways**" not in stats and "Bonferroni" in stats and "| bilstm | 2 | 2 |" in stats
     stamp = (tmp_path / "configs" / "bilstm_2way_1shot.json").stat().st_mtime_ns
     logs = []
     sweep.sweep(tmp_path, **(kw | {"log": logs.append}))
