@@ -27,6 +27,7 @@ import numpy as np
 
 from exolab import personalize
 from learners.export import atomic_write
+from learners.kinematic_baselines import score_all
 from learners.maml import MAMLConfig, decoder_predict, make_maml
 from learners.maml_grid import GridMAML
 from learners.meta_train import make_evaluator, make_grid_evaluator, train
@@ -162,8 +163,33 @@ def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLCo
         if bar:
             bar.close()
     records = [json.loads((out / "configs" / f"{config_name(*g)}.json").read_text()) for g in grid]
-    write_outputs(out, records, decoders, ways, shots)
+    base = out / "baselines.json"
+    if not base.exists():
+        if not todo:
+            ts, split, meta = personalize.build_data(data_cfg, key, scenario=scenario, log=log)
+            st = stats(ts, split["train_tasks"], split["train_shots"])
+        atomic_write(base, (json.dumps(baselines(ts, split, st, meta, shots, seeds, maml_cfg, key)) + "\n").encode())
+    write_outputs(out, records, decoders, ways, shots, json.loads(base.read_text()))
     return records
+
+
+def baselines(ts, split, st, meta, shots, seeds: int, maml_cfg: MAMLConfig, key) -> dict:
+    """{K: {baseline name: per-seed final MSE}}: the encoder extrapolations (`learners.kinematic_baselines`) on the
+    query windows the K-shot evaluation draws (the learners' evaluation key); {} without encoder channels."""
+    kin = meta.get("kinematic_channels")
+    if not kin:
+        return {}
+    norm, pools = personalize.seeded(st, seeds), personalize.seeded(split, seeds)
+    out = {}
+    for k in shots:
+        try:
+            r = score_all(ts, pools, norm, key, kin, split["train_tasks"], split["train_shots"], st, k_shot=k,
+                          windows_per_shot=maml_cfg.eval_windows_per_shot)
+        except ValueError:  # K leaves no query shot: N/A like the learners
+            continue
+        out[str(k)] = {name: np.asarray(r[kind]["test/after"]).tolist()
+                       for kind, name in personalize.BASELINE_NAMES.items()}
+    return out
 
 
 def _cell(r: dict) -> str:
@@ -173,7 +199,7 @@ def _cell(r: dict) -> str:
     return f"{a.mean():.3f} ± {a.std():.3f}"
 
 
-def write_outputs(out: pathlib.Path, records: list[dict], decoders, ways, shots) -> None:
+def write_outputs(out: pathlib.Path, records: list[dict], decoders, ways, shots, base: dict | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -197,6 +223,10 @@ def write_outputs(out: pathlib.Path, records: list[dict], decoders, ways, shots)
     for d in decoders:
         for n in ways:
             md.append(f"| {SHORT.get(d, d)} | {n} | " + " | ".join(_cell(by[(d, n, k)]) for k in shots) + " |")
+    for name in personalize.BASELINE_NAMES.values() if base else ():
+        cells = [f"{np.mean(base[str(k)][name]):.3f} ± {np.std(base[str(k)][name]):.3f}" if str(k) in base else "N/A"
+                 for k in shots]
+        md.append(f"| baseline: {name} | – | " + " | ".join(cells) + " |")
     atomic_write(out / "table.md", ("\n".join(md) + "\n").encode())
     ok = [r for r in records if r["status"] == "ok"]
     if ok and min(np.size(r["final_mse"]) for r in ok) >= 2:  # the study's statistics need ≥ 2 seeds

@@ -17,7 +17,13 @@ def tiny_data(cfg, key, progress=None, scenario="new_users", log=None):
     ts = from_streams(streams, window=16, horizon=4, target_stride=2)
     split = {"train_tasks": np.arange(6), "test_tasks": np.arange(6, 8), "train_shots": np.arange(3),
              "test_shots": np.arange(3)}
-    return ts, split, {"source": "tiny", "scenario": scenario, "targets_in_rad": True, "sample_hz": 100.0}
+    return ts, split, {"source": "tiny", "scenario": scenario, "targets_in_rad": True, "sample_hz": 100.0,
+                       "kinematic_channels": [0, 1, 2]}
+
+
+def _learner_na(table) -> int:
+    """N/A cells of the learners' rows (the baseline rows have their own)."""
+    return sum(line.count("N/A") for line in table.read_text().splitlines() if line.startswith("| bilstm"))
 
 
 def test_sweep_writes_table_marks_impossible_configs_and_skips_done(tmp_path, monkeypatch):
@@ -33,6 +39,9 @@ def test_sweep_writes_table_marks_impossible_configs_and_skips_done(tmp_path, mo
     assert na["status"] == "N/A" and "no query shot" in na["reason"]  # 3 shots per task, K=3 leaves none
     table = (tmp_path / "table.md").read_text()
     assert "| bilstm | 2 |" in table and "N/A" in table
+    assert "| baseline: constant acceleration | – |" in table  # the encoder extrapolations on the same windows
+    base = json.loads((tmp_path / "baselines.json").read_text())
+    assert set(base) == {"1", "2"} and len(base["1"]["constant velocity"]) == 2
     csv = (tmp_path / "results.csv").read_text().splitlines()
     assert len(csv) == 4 and csv[1].startswith("bilstm,2,1,2,2,ok")
     assert (tmp_path / "heatmap.png").stat().st_size > 5000 and (tmp_path / "curves" / "bilstm_2way_1shot.png").exists()
@@ -52,7 +61,7 @@ def test_sweep_writes_table_marks_impossible_configs_and_skips_done(tmp_path, mo
         if a["status"] == "ok":
             np.testing.assert_allclose(g["final_mse"], a["final_mse"], rtol=1e-4)
             assert len(g["trained_with"]) == 2 and len(g["history"]) == len(a["history"])
-    assert (tmp_path / "grouped" / "table.md").read_text().count("N/A") == 1
+    assert _learner_na(tmp_path / "grouped" / "table.md") == 1
     row = (tmp_path / "grouped" / "results.csv").read_text().splitlines()[1].split(",")
     assert row[10] == "bilstm_2way_1shot;bilstm_2way_2shot" and csv[1].split(",")[10] == ""  # shared wall_s
 
@@ -68,7 +77,7 @@ def test_a_configuration_too_large_for_free_memory_is_na_and_the_sweep_goes_on(t
         recs = sweep.sweep(tmp_path / group, **kw, group=group)
         assert [r["status"] for r in recs] == ["N/A", "N/A"]
         assert all("MemoryError" in r["reason"] and "GiB is free on cpu" in r["reason"] for r in recs), recs
-        assert (tmp_path / group / "table.md").read_text().count("N/A") == 2
+        assert _learner_na(tmp_path / group / "table.md") == 2
 
 
 def test_sweep_cli_rejects_bad_arguments(capsys):
