@@ -35,7 +35,7 @@ from learners import export
 from learners.checkpoint import Checkpointer
 from learners.kinematic_baselines import best_fit, score_all, target_offsets
 from learners.maml import MAMLConfig, decoder_predict, make_maml
-from learners.meta_train import make_evaluator, train
+from learners.meta_train import make_evaluator, stability, train, training_curve
 from learners.networks.decoders import make_decoder, pooled_conv
 from learners.pooled import make_pooled
 from tasks import myo, myo_cache
@@ -210,7 +210,8 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
     meta_params = jax.tree.map(lambda a: a[0], states["maml"].params)
     adapted, timing = _adapt_and_time(maml, dec, meta_params, ts, split, st, key)
     results = {"meta": meta, "config": description, "final": final, "maml_before_adaptation": maml_before,
-               "adaptation": adaptation_effects(final, before), "timing": timing, "histories": histories}
+               "adaptation": adaptation_effects(final, before), "timing": timing, "histories": histories,
+               "stability": {n: stability(training_curve(h)) for n, h in histories.items()}}
     if "maml, kinematics only" in final:
         results["headline"] = paired(final["maml"], final["maml, kinematics only"], "maml", "maml, kinematics only")
     _write_json(out / "results.json", results)
@@ -377,6 +378,10 @@ def format_summary(results: dict) -> str:
                      f"**{h['better']}** is better; {h['a']} beats {h['b']} on {h['tasks_a_better']} of "
                      f"{h['n_tasks']} test tasks, median difference {h['median_difference']:+.3g}, Wilcoxon "
                      f"signed-rank p = {h['p_value']:.3g}.")
+    if results.get("stability"):
+        lines.append("Training stable (every seed's final training query loss at most twice its minimum): "
+                     + ", ".join(f"{n} {'yes' if v['stable'] else 'NO'} (final/min ≤ {max(v['ratio']):.2f})"
+                                 for n, v in results["stability"].items()) + ".")
     if results.get("adaptation"):
         lines += ["", "What adaptation does (test-task query loss before → after, paired over test tasks; "
                   "pooled+fine-tune's before is the standalone model):", "", *_format_adaptation(results["adaptation"]),

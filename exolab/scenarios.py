@@ -30,7 +30,7 @@ from learners.checkpoint import Checkpointer
 from learners.export import atomic_write
 from learners.kinematic_baselines import score_all
 from learners.maml import MAMLConfig, decoder_predict, make_maml, outer_adam
-from learners.meta_train import make_evaluator, train
+from learners.meta_train import make_evaluator, stability, train, training_curve
 from learners.networks.decoders import make_decoder, pooled_conv
 from learners.pooled import make_pooled
 from tasks import myo, myo_cache
@@ -135,6 +135,7 @@ def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, ke
             "standalone_failures": int((alone > FAILURE_LOSS).sum()),
             "baselines": _baselines(ts, kinematic_channels(ts), pools, norm, key, mc),
             "adaptation": _adaptation(out),
+            "stability": {n: stability(training_curve(h)) for n, h in out.items()},
             } | _kinematics_headline(out, maml_final, seeds)
 
 
@@ -210,8 +211,12 @@ def adaptation_table(results: dict) -> str:
                         f"{e['n_tasks']} | {e['p_value']:.3g} | {e['t_p_value']:.3g} |")
     if len(rows) == 2:
         return ""
-    return ("\nWhat adaptation does: final test query MSE (z-scored²) before and after adaptation, paired over every "
-            "(seed, test task):\n\n" + "\n".join(rows) + "\n")
+    stab = [f"{sc}: " + ", ".join(f"{n} {'yes' if v['stable'] else 'NO'} (≤ {max(v['ratio']):.2f})"
+                                  for n, v in r["stability"].items()) for sc, r in results.items() if "stability" in r]
+    note = ("\nTraining stable (every seed's final training query loss at most twice its minimum; final/min): "
+            + "; ".join(stab) + ".\n") if stab else ""
+    return note + ("\nWhat adaptation does: final test query MSE (z-scored²) before and after adaptation, paired over "
+                   "every (seed, test task):\n\n" + "\n".join(rows) + "\n")
 
 
 def write_outputs(out: pathlib.Path, results: dict, seeds: int) -> None:

@@ -45,7 +45,8 @@ def test_writes_results_plots_checkpoints_and_export(run_dir):
     assert r["timing"]["adaptation_ms"] > 0 and r["timing"]["inference_ms"] > 0
     summary = (run_dir / "summary.md").read_text()
     assert "query MSE (z-scored targets²)" in summary and "RMSE (deg)" in summary and "Wilcoxon" in summary
-    assert "80.5 ms ahead" in summary and "What adaptation does" in summary
+    assert "80.5 ms ahead" in summary and "What adaptation does" in summary and "Training stable" in summary
+    assert set(r["stability"]) == {"maml", "pooled", "maml_kinematics"} and len(r["stability"]["maml"]["ratio"]) == 2
     for f in ("curves.png", "prediction.png"):
         assert (run_dir / f).stat().st_size > 10_000
     assert sorted(p.name for p in (run_dir / "checkpoints" / "maml").iterdir() if p.name.isdigit()) == ["2", "4"]

@@ -99,6 +99,8 @@ def test_all_four_scenarios_run_end_to_end(tmp_path, movement_split):
         assert set(a) == {"maml", "standalone", "maml_kinematics"} and all(0 <= e["p_value"] <= 1 for e in a.values())
         assert np.isclose(a["standalone"]["mean_b"], np.mean(res["standalone"]))
     assert "What adaptation does" in (tmp_path / "table.md").read_text()
+    assert all(len(res["stability"]["maml"]["per_seed"]) == 2 for res in r.values())
+    assert "Training stable" in (tmp_path / "table.md").read_text()
 
 
 def test_new_repetitions_tests_on_time_halves_of_the_held_out_repetition():
