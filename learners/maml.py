@@ -136,7 +136,13 @@ class MAMLConfig:
             raise ValueError(f"outer_clip must be None or > 0, got {self.outer_clip}")
 
 
-_INNER = {"sgd": optax.sgd, "adam": optax.adam}
+def _inner_adam(lr):
+    """Adam for the inner loop: eps_root inside the square root keeps the second-order meta-gradient finite where a
+    gradient is exactly 0 (sqrt's derivative is infinite at v = 0: a dead unit's meta-gradient would be NaN)."""
+    return optax.adam(lr, eps_root=1e-16)
+
+
+_INNER = {"sgd": optax.sgd, "adam": _inner_adam}
 INNER_LR_MODES = ("fixed", "per_param", "per_layer_step")
 ADAPT_ONLY = ("all", "head")
 

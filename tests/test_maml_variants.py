@@ -234,3 +234,16 @@ def test_learned_rates_are_checkpointed_and_a_resumed_run_equals_an_uninterrupte
     assert not np.allclose(full.params["log_inner_lr"]["w2"], np.log(cfg.inner_lr))
     _close(resumed.params, full.params, rtol=1e-6)
     assert h_res[-1]["test/after"] == pytest.approx(h_full[-1]["test/after"], rel=1e-5)
+
+
+def test_second_order_meta_gradient_through_an_inner_adam_is_finite(ep):
+    """A parameter whose gradient is exactly 0 (a dead unit) has Adam's v = 0,
+    where sqrt(v) has an infinite derivative: without a term inside the root its second-order meta-gradient is
+    NaN, the outer step spreads it, and meta-training with an Adam inner loop is NaN from its first epoch."""
+    def predict(p, x):  # the MLP, and a unit whose output is multiplied by 0: its gradient is 0, not absent
+        return mlp(p, x) + 0.0 * jnp.tanh(p["dead"]).sum()
+
+    maml = make_maml(dataclasses.replace(CFG, inner_optimizer="adam", inner_steps=3, inner_lr=1e-3), predict)
+    g = _grad(maml, _params() | {"dead": jnp.ones(3)}, ep)
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(g))
+    assert max(float(jnp.abs(x).max()) for x in jax.tree.leaves(g)) > 0
