@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import scipy.stats
 
@@ -40,17 +42,11 @@ def factor_anova(records: list[dict]) -> dict:
         anova = scipy.stats.f_oneway(*groups)
         tk = pairwise_tukeyhsd(y, labels)
         pairs = [{"a": str(a), "b": str(b), "meandiff": float(d), "p_adj": float(p), "reject": bool(rej)}
-                 for (a, b), d, p, rej in zip(_pairs(tk.groupsunique), tk.meandiffs, tk.pvalues, tk.reject,
-                                              strict=True)]
+                 for (a, b), d, p, rej in zip(itertools.combinations(tk.groupsunique, 2), tk.meandiffs, tk.pvalues,
+                                              tk.reject, strict=True)]
         out[f] = {"F": float(anova.statistic), "p": float(anova.pvalue), "n": int(len(y)),
                   "levels": {lv: float(g.mean()) for lv, g in zip(levels, groups, strict=True)}, "tukey": pairs}
     return out
-
-
-def _pairs(levels) -> list[tuple]:
-    """The (a, b) pairs in the order pairwise_tukeyhsd reports them (i < j over its sorted unique groups)."""
-    lv = list(levels)
-    return [(lv[i], lv[j]) for i in range(len(lv)) for j in range(i + 1, len(lv))]
 
 
 def adaptation_tests(records: list[dict]) -> list[dict]:
