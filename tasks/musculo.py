@@ -35,7 +35,10 @@ Pipeline for one repetition (native MuJoCo, one CPU thread):
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import functools
+import os
 
 import mujoco
 import numpy as np
@@ -107,9 +110,10 @@ def _dense_moment(m, d) -> np.ndarray:
     return R
 
 
-def _muscle_terms(arm: myoarm.MyoArm, d) -> tuple[np.ndarray, np.ndarray]:
-    """(A, c) with reduced muscle torque = A @ a + c at d's positions and velocities: A (3, nu), c (3,)."""
-    m = arm.mj_model
+def _muscle_terms(arm: myoarm.MyoArm, d, m=None) -> tuple[np.ndarray, np.ndarray]:
+    """(A, c) with reduced muscle torque = A @ a + c at d's positions and velocities: A (3, nu), c (3,).
+    `m`: a model of the same structure as arm's (e.g. `user_model`'s), default arm.mj_model."""
+    m = arm.mj_model if m is None else m
     mujoco.mj_fwdPosition(m, d)
     mujoco.mj_fwdVelocity(m, d)
     act = d.act.copy()
@@ -124,9 +128,10 @@ def _muscle_terms(arm: myoarm.MyoArm, d) -> tuple[np.ndarray, np.ndarray]:
     return (RG * gain[:, None]).T, RG.T @ bias
 
 
-def inverse_dynamics(arm: myoarm.MyoArm, d, q, qd, qdd) -> np.ndarray:
-    """Torque (3,) on the independent coordinates that realises (q, qd, qdd) of the model coordinates."""
-    m = arm.mj_model
+def inverse_dynamics(arm: myoarm.MyoArm, d, q, qd, qdd, m=None) -> np.ndarray:
+    """Torque (3,) on the independent coordinates that realises (q, qd, qdd) of the model coordinates.
+    `m` as in `_muscle_terms`."""
+    m = arm.mj_model if m is None else m
     d.qpos[:] = arm.G @ q
     d.qvel[:] = arm.G @ qd
     d.qacc[:] = arm.G @ qdd
@@ -313,10 +318,22 @@ def emg(rng: np.random.Generator, result: Result, arm: myoarm.MyoArm, traits: di
     """Raw EMG (n_emg, 9) in mV at `signals.EMG_HZ` from the excitations of `result` (what the electrodes see),
     with the existing generator's carrier, fatigue, electrodes, crosstalk, mains and noise (tasks/myo.py)."""
     exc = arm.channels(result.excitation)
-    t_sim = np.arange(len(exc)) * result.dt
-    n_emg = int(t_sim[-1] * S.EMG_HZ)
+    n_emg = int((len(exc) - 1) * result.dt * S.EMG_HZ)
+    return emg_from_channels(rng, exc, result.dt, n_emg, traits, session, cfg, fatigue)
+
+
+def emg_from_channels(rng: np.random.Generator, exc: np.ndarray, dt: float, n_emg: int, traits: dict,
+                      session: int, cfg: myo.MyoConfig, fatigue: float = 0.0,
+                      gains: np.ndarray | None = None) -> np.ndarray:
+    """Raw EMG (n_emg, 9) in mV at `signals.EMG_HZ` from the 9 electrode channels' excitation exc (T, 9) sampled
+    every dt: band-limited carrier modulated by the excitation (fatigue shifts its spectrum down and its
+    amplitude up), per-channel amplitude `gains` (skin and tissue; default 1), the user's electrode placement,
+    crosstalk and session shift (`tasks.myo.electrodes`), 50 Hz mains and sensor noise."""
+    t_sim = np.arange(len(exc)) * dt
     t_emg = np.arange(n_emg) / S.EMG_HZ
     drive = np.stack([np.interp(t_emg, t_sim, exc[:, c]) for c in range(exc.shape[1])], 1)
+    if gains is not None:
+        drive = drive * gains
     hi_sos, lo_sos = myo.carrier_bands()
     hi = scipy.signal.sosfilt(hi_sos, rng.normal(size=drive.shape), axis=0)
     lo = scipy.signal.sosfilt(lo_sos, rng.normal(size=drive.shape), axis=0)
@@ -325,3 +342,207 @@ def emg(rng: np.random.Generator, result: Result, arm: myoarm.MyoArm, traits: di
     out = myo.electrodes(source, traits, session, cfg)
     mains = cfg.mains_mv * (1 + session) * np.sin(2 * np.pi * 50.0 * t_emg + rng.uniform(0, 2 * np.pi))[:, None]
     return (out + mains + cfg.noise_mv * rng.normal(size=out.shape)).astype(np.float32)
+
+
+# -- a population of users -------------------------------------------------------------------------------
+
+def static_optimisation_batch(A: np.ndarray, b: np.ndarray, lo: float = 0.0, penalty: float = 100.0,
+                              iters: int = 60, tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
+    """`static_optimisation` for many steps at once: A (T, 3, nu), b (T, 3) → a (T, nu), residual (T, 3).
+
+    Solves min ½Σa² + ½·penalty²·|A a − b|² over lo ≤ a ≤ 1 (the same problem; with lo = 0, the same
+    solution) through its dual: a = clip(Aᵀλ, lo, 1), residual = λ/penalty², and λ (T, 3) maximises the
+    concave g(λ) = λᵀb − |λ|²/(2·penalty²) − Σᵢ max_{aᵢ∈[lo,1]}(zᵢaᵢ − aᵢ²/2), z = Aᵀλ. Semismooth Newton
+    (Hessian −(I/penalty² + A·D·Aᵀ), D the muscles inside their bounds) with a backtracking line
+    search, vectorised over T."""
+    A, b = np.asarray(A, np.float64), np.asarray(b, np.float64)
+    T, k, _ = A.shape
+    inv_p2 = 1.0 / penalty**2
+    lam = np.zeros((T, k))
+
+    def dual(lam, A, b):
+        z = np.einsum("tkn,tk->tn", A, lam)
+        a = np.clip(z, lo, 1.0)
+        g = np.einsum("tk,tk->t", lam, b) - 0.5 * inv_p2 * np.sum(lam**2, 1) - np.sum(z * a - 0.5 * a**2, 1)
+        return g, z, a
+
+    g, z, a = dual(lam, A, b)
+    eye = np.eye(k) * inv_p2
+    for _ in range(iters):
+        grad = b - inv_p2 * lam - np.einsum("tkn,tn->tk", A, a)
+        todo = np.flatnonzero(np.max(np.abs(grad), 1) >= tol)
+        if not len(todo):
+            break
+        inside = ((z[todo] >= lo) & (z[todo] < 1.0)).astype(np.float64)  # at a kink, take the inside branch
+        H = eye + np.einsum("tkn,tn,tjn->tkj", A[todo], inside, A[todo])
+        delta = np.linalg.solve(H, grad[todo, ..., None])[..., 0]
+        slope = np.einsum("tk,tk->t", grad[todo], delta)  # > 0: an ascent direction
+        step = np.ones(len(todo))
+        for _ in range(40):  # Armijo backtracking, only on the rows not yet accepted
+            trial = lam[todo] + step[:, None] * delta
+            gt, zt, at = dual(trial, A[todo], b[todo])
+            ok = gt >= g[todo] + 1e-4 * step * slope
+            rows = todo[ok]
+            lam[rows], g[rows], z[rows], a[rows] = trial[ok], gt[ok], zt[ok], at[ok]
+            todo, delta, slope, step = todo[~ok], delta[~ok], slope[~ok], 0.5 * step[~ok]
+            if not len(todo):
+                break
+    return a, inv_p2 * lam
+
+
+@dataclasses.dataclass(frozen=True)
+class UserMuscles:
+    """One simulated user's musculoskeletal parameters (drawn by `user_muscles`)."""
+
+    mass_scale: float  # segment masses × this (body mass / the model's 75 kg)
+    inertia_scale: float  # segment inertias × this (mass scale × (height / 175 cm)²)
+    strength: float  # every muscle's maximal isometric force × this
+    tau_act_s: float
+    tau_deact_s: float
+    delay_s: float  # excitation (EMG) → muscle-model input pure delay
+    floor: float  # co-contraction: the smallest activation of every muscle
+
+    def params(self) -> MusculoParams:
+        return MusculoParams(emd_s=self.delay_s, tau_act_s=self.tau_act_s, tau_deact_s=self.tau_deact_s,
+                             min_excitation=self.floor)
+
+
+MODEL_MASS_KG = 75.0  # the body mass MoBL's segments are taken to represent (a 50th-percentile adult male)
+MODEL_HEIGHT_CM = 175.0
+ACTIVATION_LAG_S = 0.02  # ≈ what the activation dynamics add to the pure delay (measured: 18 ms, docs)
+
+
+def user_muscles(user: dict, traits: dict) -> UserMuscles:
+    """A user's musculoskeletal parameters, from their anthropometrics and own seed (`tasks.myo.sample_users`,
+    `tasks.myo.user_traits`). Sources and assumptions: docs/s1_musculoskeletal.md."""
+    rng = np.random.default_rng([user["seed"], 17])
+    mass = user["mass_kg"] / MODEL_MASS_KG
+    return UserMuscles(
+        mass_scale=mass,
+        inertia_scale=mass * (user["height_cm"] / MODEL_HEIGHT_CM) ** 2,
+        strength=mass ** (2 / 3) * float(np.exp(rng.normal(0.0, 0.25))),  # force ∝ PCSA ∝ mass^(2/3)
+        tau_act_s=float(rng.uniform(0.010, 0.020)),
+        tau_deact_s=float(rng.uniform(0.030, 0.060)),
+        delay_s=max(0.005, traits["emd"] - ACTIVATION_LAG_S),  # so that EMG → force ≈ the user's EMD
+        floor=0.5 * traits["cocontraction"],
+    )
+
+
+_ARM_BODIES_FROM = "clavicle_r"  # this body and every body after it in the tree is the arm's
+LOAD_BODY = "thirdmc_r"  # a load in the hand sits at the third metacarpal's centre of mass
+
+
+def user_model(arm: myoarm.MyoArm, um: UserMuscles, load_kg: float = 0.0):
+    """A copy of arm's MjModel for one user (masses, inertias, muscle strength and activation time constants
+    scaled; `load_kg` added at the hand), with constraints disabled (it is used for inverse dynamics only)."""
+    import copy
+
+    m = copy.deepcopy(arm.mj_model)
+    first = m.body(_ARM_BODIES_FROM).id
+    m.body_mass[first:] *= um.mass_scale
+    m.body_inertia[first:] *= um.inertia_scale
+    if load_kg:
+        m.body_mass[m.body(LOAD_BODY).id] += load_kg
+    muscle = m.actuator_gaintype == int(mujoco.mjtGain.mjGAIN_MUSCLE)
+    m.actuator_gainprm[muscle, 2] *= um.strength
+    m.actuator_biasprm[muscle, 2] *= um.strength
+    m.actuator_gainprm[~muscle, 0] *= um.strength
+    m.actuator_dynprm[:, 0] = um.tau_act_s
+    m.actuator_dynprm[:, 1] = um.tau_deact_s
+    m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
+    return m
+
+
+def _so_terms(arm: myoarm.MyoArm, m, d, q, qd, qdd, assistance: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A (3, nu), b (3,)): static optimisation's A a = b at one step of a `user_model` (constraints disabled):
+    b = inverse dynamics − assistance × gravity torque − the muscles' passive torque. The position stage runs
+    once: inverse dynamics as M·q̈ + bias − passive (what `mj_inverse` computes without constraints)."""
+    qfull = np.empty(m.nv)
+    d.qpos[:] = arm.G @ q
+    d.qvel[:] = 0.0
+    mujoco.mj_fwdPosition(m, d)
+    mujoco.mj_fwdVelocity(m, d)
+    grav = arm.G.T @ (d.qfrc_bias - d.qfrc_passive)
+    d.qvel[:] = arm.G @ qd
+    mujoco.mj_fwdVelocity(m, d)
+    mujoco.mj_mulM(m, d, qfull, arm.G @ qdd)
+    tau = arm.G.T @ (qfull + d.qfrc_bias - d.qfrc_passive) - assistance * grav
+    d.act[:] = 0.0
+    mujoco.mj_fwdActuation(m, d)
+    bias = d.actuator_force.copy()
+    d.act[:] = 1.0
+    mujoco.mj_fwdActuation(m, d)
+    RG = _dense_moment(m, d) @ arm.G
+    return (RG * (d.actuator_force - bias)[:, None]).T, tau - RG.T @ bias
+
+
+def excitations(arm: myoarm.MyoArm, model, q_exo: np.ndarray, dt: float, um: UserMuscles,
+                assistance: float = 0.0, so_hz: float = 100.0, penalty: float = 100.0
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Muscle inputs u (T, nu) that make `model` (a `user_model`) perform q_exo (T, 3) (exo3 coordinates, rad,
+    every dt), and the torque residual (T, 3) the muscles could not supply.
+
+    Inverse dynamics and static optimisation (`static_optimisation_batch`, lower bound um.floor) at `so_hz`
+    on the movement itself (no forward simulation: the movement is the one recorded on exo3); the exoskeleton
+    supplies `assistance` × the arm's gravity torque, the muscles the rest. The optimal activations are
+    interpolated to every step (PCHIP: no overshoot) and the activation dynamics inverted (`invert_activation`)."""
+    from scipy.interpolate import PchipInterpolator
+
+    qm = myoarm.exo3_to_model(q_exo)
+    qd, qdd = derivatives(qm, dt)
+    T = len(qm)
+    stride = max(1, int(round(1.0 / (so_hz * dt))))
+    idx = np.unique(np.append(np.arange(0, T, stride), T - 1))
+    d = mujoco.MjData(model)
+    A = np.empty((len(idx), 3, model.nu))
+    b = np.empty((len(idx), 3))
+    for j, t in enumerate(idx):
+        A[j], b[j] = _so_terms(arm, model, d, qm[t], qd[t], qdd[t], assistance)
+    a_k, r_k = static_optimisation_batch(A, b, lo=um.floor, penalty=penalty)
+    t_all = np.arange(T) * dt
+    a = np.clip(PchipInterpolator(idx * dt, a_k, axis=0)(t_all), um.floor, 1.0) if len(idx) > 1 else a_k
+    u = invert_activation(a[:-1], a[1:], dt, um.params())
+    u = np.concatenate([u, u[-1:]])
+    residual = np.stack([np.interp(t_all, idx * dt, r_k[:, i]) for i in range(3)], 1)
+    return u, residual
+
+
+def lead(u: np.ndarray, delay_s: float, dt: float) -> np.ndarray:
+    """What the electrodes see: the muscle input u (T, n) delay_s earlier (held at the end)."""
+    k = int(round(delay_s / dt))
+    return np.concatenate([u[k:], np.repeat(u[-1:], k, axis=0)]) if k else u.copy()
+
+
+@functools.cache
+def shared_arm() -> myoarm.MyoArm:
+    """The reduced arm, built once per process (≈3 s)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # myo-sim's "attaching a spec with an empty prefix"
+        return myoarm.MyoArm()
+
+
+def population_emg(users: list[dict], traits: list[dict], jobs: list[dict], dt: float, cfg: myo.MyoConfig,
+                   workers: int | None = None):
+    """Raw EMG of many repetitions, in order, computed `workers` at a time (threads; MuJoCo and numpy release
+    the GIL): an iterator of (n_emg, 9) float32 arrays.
+
+    jobs[i]: {"user": index, "q": (T, 3) the movement in exo3 coordinates every dt, "load_kg", "n_emg",
+    "session", "fatigue", "seed"}. Each user's arm is `user_model(shared_arm(), user_muscles(...), load)`; the
+    electrodes see `lead(u, delay)` through `emg_from_channels` with the user's channel gains."""
+    arm = shared_arm()
+    ums = [user_muscles(u, t) for u, t in zip(users, traits, strict=True)]
+    models = {(u, load): user_model(arm, ums[u], load) for u, load in {(j["user"], j["load_kg"]) for j in jobs}}
+
+    def one(job):
+        u = job["user"]
+        um, tr = ums[u], traits[u]
+        inputs, _ = excitations(arm, models[(u, job["load_kg"])], job["q"], dt, um, cfg.assistance, cfg.so_hz)
+        exc = arm.channels(lead(inputs, um.delay_s, dt))
+        return emg_from_channels(np.random.default_rng(job["seed"]), exc, dt, job["n_emg"], tr, job["session"],
+                                 cfg, job["fatigue"], gains=tr["gains"])
+
+    workers = workers or min(4, os.cpu_count() or 1)
+    with concurrent.futures.ThreadPoolExecutor(workers) as ex:
+        yield from ex.map(one, jobs)

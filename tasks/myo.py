@@ -13,7 +13,10 @@ delay (EMG precedes motion), and turned into raw EMG at 1925.125 Hz:
 activation-modulated band-limited noise, with fatigue (amplitude up, spectrum
 down) growing through each session, crosstalk between neighbouring
 electrodes, electrode shifts of up to 10 mm between the 4 sessions, 50 Hz
-mains interference and sensor noise. Gyroscopes come from MJX's gyro sensors
+mains interference and sensor noise. With `emg_source="musculo"` the EMG comes instead from the muscle
+excitations that make each user's MyoSuite/MoBL arm perform the movement recorded on exo3 (`tasks.musculo`:
+per-user masses, strength, activation dynamics and delay; static optimisation; the same electrode model).
+Gyroscopes come from MJX's gyro sensors
 (±250 dps) resampled to 148.148 Hz; encoders at 500 Hz, quantised to the study's HEDM-5500
 (4096 counts per revolution).
 
@@ -62,6 +65,7 @@ MOVEMENTS = tuple(
 )
 AMPLITUDE_DEG = np.array([70.0, 60.0, 90.0])  # reach amplitude per joint
 MAX_TORQUE_NM = np.array([30.0, 30.0, 15.0])  # joint torque at which a muscle is fully active
+EMG_SOURCES = ("torque", "musculo")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,8 +92,14 @@ class MyoConfig:
     horizon_ms: float = 80.0  # time from a window's last sample to its last target (exolab horizon's rule; the
     # study's T = 5 samples 20 apart is 52 ms)
     n_targets: int = 5  # targets evenly spaced over the horizon, the last at horizon_ms
+    # where the EMG comes from: "torque", the recorded joint torques split over 9 muscles by fixed moment arms;
+    # "musculo", the excitations that make each user's MyoSuite/MoBL arm perform the movement (tasks/musculo.py)
+    emg_source: str = "torque"
+    so_hz: float = 100.0  # "musculo": rate of the inverse dynamics and static optimisation (interpolated between)
 
     def __post_init__(self):
+        if self.emg_source not in EMG_SOURCES:
+            raise ValueError(f"emg_source must be one of {', '.join(EMG_SOURCES)}, got {self.emg_source!r}")
         if not self.horizon_ms > 0 or self.n_targets < 1:
             raise ValueError(f"horizon_ms must be > 0 and n_targets >= 1, got {self.horizon_ms}, {self.n_targets}")
         if self.cycles < 1:
@@ -323,15 +333,28 @@ def make_dataset(config: MyoConfig | None = None, key=None, keep_raw: bool = Fal
 
     streams = [[None] * cfg.n_reps for _ in range(cfg.n_users * len(MOVEMENTS))]
     raw = [[None] * cfg.n_reps for _ in streams] if keep_raw else None
+    jobs = []
     for i, (u, mv, r) in enumerate(entries):
         tr = traits[u]
         session = int(tr["session_of_movement"][mv])
         order = np.flatnonzero(tr["session_of_movement"] == session).tolist().index(mv)
-        fatigue = (order * cfg.n_reps + r + 1) / (np.sum(tr["session_of_movement"] == session) * cfg.n_reps)
         n500 = min(int(length_s[i] / robot.dt), n_steps)
-        n_emg = int(n500 * robot.dt * S.EMG_HZ)
-        rep_rng = np.random.default_rng(users[u]["seed"] * 7919 + mv * 101 + r)
-        emg = _emg(rep_rng, tau[i, :n500], 1 / robot.dt, n_emg, tr, fatigue, session, cfg)
+        jobs.append({"user": u, "load_kg": MOVEMENTS[mv][2], "n500": n500,
+                     "n_emg": int(n500 * robot.dt * S.EMG_HZ), "session": session,
+                     "fatigue": (order * cfg.n_reps + r + 1) / (np.sum(tr["session_of_movement"] == session)
+                                                               * cfg.n_reps),
+                     "seed": users[u]["seed"] * 7919 + mv * 101 + r})
+    if cfg.emg_source == "musculo":
+        from tasks import musculo
+
+        for i, j in enumerate(jobs):
+            j["q"] = q[i, :j["n500"]]
+        emgs = musculo.population_emg(users, traits, jobs, robot.dt, cfg)
+    else:
+        emgs = (_emg(np.random.default_rng(j["seed"]), tau[i, :j["n500"]], 1 / robot.dt, j["n_emg"],
+                     traits[j["user"]], j["fatigue"], j["session"], cfg) for i, j in enumerate(jobs))
+    for i, ((u, mv, r), job, emg) in enumerate(zip(entries, jobs, emgs, strict=True)):
+        n500, fatigue, session = job["n500"], job["fatigue"], job["session"]
         t_imu = np.arange(int(n500 * robot.dt * S.IMU_HZ)) / S.IMU_HZ
         gyr = np.stack([np.interp(t_imu, np.arange(n500) * robot.dt, gyro[i, :n500, k]) for k in range(9)], 1)
         enc = encoder_reading(q[i, :n500], cfg.encoder_cpr)

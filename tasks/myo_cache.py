@@ -32,7 +32,7 @@ from tasks.taskset import TaskSet
 
 KEEP = 4  # entries kept (the small dataset is ~0.2 GB, the study-scale one ~0.5 GB)
 _ROOT = pathlib.Path(__file__).resolve().parents[1]
-_PACKAGES = ("numpy", "scipy", "jax", "jaxlib", "mujoco", "mujoco-mjx")
+_PACKAGES = ("numpy", "scipy", "jax", "jaxlib", "mujoco", "mujoco-mjx", "myo-sim")
 
 
 def default_dir() -> pathlib.Path | None:

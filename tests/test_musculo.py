@@ -110,3 +110,87 @@ def test_raw_emg_from_the_excitations(arm, flexion):
     active = arm.channels(res.excitation).max(0) > 0.03
     power = (x**2).mean(0)
     assert power[active].mean() > power[~active].mean()
+
+
+def test_batched_static_optimisation_is_the_per_step_one(arm):
+    """`static_optimisation_batch` (dual semismooth Newton, vectorised) solves the same problem as the BVLS
+    solver, step by step, on a 3-joint movement — and honours a lower bound (co-contraction)."""
+    import mujoco
+
+    dt = arm.mj_model.opt.timestep
+    q = myoarm.exo3_to_model(musculo.repetition(np.random.default_rng(3), dt, 4.0))
+    qd, qdd = musculo.derivatives(q, dt)
+    d = mujoco.MjData(arm.mj_model)
+    A, b = [], []
+    for t in range(0, len(q), 37):
+        tau = musculo.inverse_dynamics(arm, d, q[t], qd[t], qdd[t])
+        At, c = musculo._muscle_terms(arm, d)
+        A.append(At)
+        b.append(tau - c)
+    A, b = np.array(A), np.array(b)
+    a, r = musculo.static_optimisation_batch(A, b)
+    for t in range(len(A)):
+        a1, r1 = musculo.static_optimisation(A[t], b[t])
+        np.testing.assert_allclose(a[t], a1, atol=1e-6)
+        np.testing.assert_allclose(r[t], r1, atol=1e-6)
+    a_lo, r_lo = musculo.static_optimisation_batch(A, b, lo=0.05)
+    assert a_lo.min() >= 0.05 - 1e-12 and a_lo.max() <= 1.0
+    assert np.abs(r_lo).max() < 1e-2 and (a_lo**2).sum() > (a**2).sum()  # the floor costs, the torque still met
+
+
+def _user(k: int):
+    cfg = myo.default_config()
+    users = myo.sample_users(jax.random.PRNGKey(0), 8)
+    traits = [myo.user_traits(u, cfg) for u in users]
+    return users[k], traits[k], musculo.user_muscles(users[k], traits[k])
+
+
+def test_users_differ_and_the_load_is_carried(arm):
+    import mujoco
+
+    ums = [_user(k)[2] for k in range(8)]
+    for field in ("mass_scale", "strength", "tau_act_s", "tau_deact_s", "delay_s", "floor"):
+        values = [getattr(u, field) for u in ums]
+        assert np.std(values) > 0.05 * np.mean(values), field  # users differ in every parameter
+    um = ums[0]
+    m0, m1 = musculo.user_model(arm, um, 0.0), musculo.user_model(arm, um, 1.0)
+    assert m1.body_mass.sum() == pytest.approx(m0.body_mass.sum() + 1.0)
+    assert arm.mj_model.body_mass.sum() != pytest.approx(m0.body_mass.sum())  # the shared arm is untouched
+    # holding the forearm horizontal takes more elbow torque with 1 kg in the hand: about g × 1 kg × forearm length
+    q = np.deg2rad([90.0, 10.0, 90.0])
+    t0 = musculo.inverse_dynamics(arm, mujoco.MjData(m0), q, np.zeros(3), np.zeros(3), m=m0)
+    t1 = musculo.inverse_dynamics(arm, mujoco.MjData(m1), q, np.zeros(3), np.zeros(3), m=m1)
+    assert 2.0 < abs(t1[2] - t0[2]) < 4.0, (t0, t1)
+
+
+def test_emg_leads_motion_by_each_users_delay(arm):
+    """For an elbow flexion from rest, the electrodes' excitation changes at least the user's pure delay before
+    the joint moves, and not much more (activation dynamics and static optimisation add ≤ 60 ms)."""
+    dt = arm.mj_model.opt.timestep
+    q = musculo.reach(dt, (10, 10, 15), (0, 0, 60), rest_s=0.4, move_s=0.8, hold_s=0.3)
+    leads = []
+    for k in (0, 5):
+        _, _, um = _user(k)
+        u, residual = musculo.excitations(arm, musculo.user_model(arm, um), q, dt, um, assistance=0.5)
+        assert np.abs(residual).max() < 1e-2 and u.min() >= um.floor - 1e-12 and u.max() <= 1.0
+        exc = arm.channels(musculo.lead(u, um.delay_s, dt))
+        lead = musculo.onset(np.gradient(q[:, 2], dt), dt) - musculo.onset(exc, dt)
+        assert um.delay_s - dt <= lead <= um.delay_s + 0.06, (k, lead, um.delay_s)
+        leads.append(lead)
+    assert leads[0] != pytest.approx(leads[1], abs=0.01)  # two users, two delays
+
+
+def test_population_emg_is_deterministic_and_matches_a_serial_run(arm):
+    cfg = myo.default_config()
+    users = myo.sample_users(jax.random.PRNGKey(0), 8)[:2]
+    traits = [myo.user_traits(u, cfg) for u in users]
+    dt = arm.mj_model.opt.timestep
+    q = musculo.reach(dt, (10, 10, 15), (0, 20, 50), rest_s=0.2, move_s=0.6, hold_s=0.2)
+    jobs = [{"user": u, "q": q, "load_kg": load, "n_emg": int((len(q) - 1) * dt * 1925.125), "session": 1,
+             "fatigue": 0.3, "seed": 11 + u} for u in (0, 1) for load in (0.0, 1.0)]
+    a = list(musculo.population_emg(users, traits, jobs, dt, cfg, workers=2))
+    b = list(musculo.population_emg(users, traits, jobs, dt, cfg, workers=1))
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+        assert x.dtype == np.float32 and np.all(np.isfinite(x))
+    assert not np.array_equal(a[0], a[2])  # another user, another EMG
