@@ -1,11 +1,12 @@
-"""Q-PPO's pieces: replay buffer, Polyak target, Q advantage, imagination; and a short CartPole training."""
+"""Q-PPO's pieces: replay buffer, Polyak target, Q advantage, the legacy variant's imagination; short CartPole
+trainings. The thesis's rules (Table V) are in test_qppo_thesis.py."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from learners.ppo import PPOConfig
-from learners.qppo import QPPOConfig, ReplayBuffer, make_train, polyak_update, q_advantage
+from learners.qppo import ReplayBuffer, legacy_config, make_train, polyak_update, q_advantage
 from tasks.rl import make
 
 
@@ -42,7 +43,7 @@ def test_q_advantage_matches_reference_loop():
 
 def _tiny(total):
     ppo = PPOConfig(num_envs=4, num_steps=128, total_timesteps=total, update_epochs=4, num_minibatches=4)
-    return QPPOConfig(ppo=ppo, buffer_size=4096, batch=64, q_steps=10, model_steps=10, n_imagined=8,
+    return legacy_config(ppo=ppo, buffer_size=4096, batch=64, q_steps=10, model_steps=10, n_imagined=8,
                       imagine_steps=4, q_hidden=(32, 32), model_hidden=(32, 32))
 
 
@@ -59,9 +60,9 @@ def test_imagination_follows_the_model_and_policy():
     assert int(qs.buffer.size) == 512 + 4 * 8  # real transitions then imagined ones
 
 
-def test_qppo_improves_cartpole():
+def test_legacy_qppo_improves_cartpole():
     ppo = PPOConfig(num_envs=4, num_steps=128, total_timesteps=40_960, update_epochs=4, num_minibatches=4)
-    q = make_train(QPPOConfig(ppo=ppo, buffer_size=20_000, batch=128), make("cartpole"))
+    q = make_train(legacy_config(ppo=ppo, buffer_size=20_000, batch=128), make("cartpole"))
     _, m = jax.jit(q.train)(jax.random.PRNGKey(0))
     r = np.asarray(m["episode_return"])
     assert np.all(np.isfinite(np.asarray(m["q_loss"]))) and np.all(np.isfinite(np.asarray(m["model_loss"])))
