@@ -21,7 +21,8 @@ import numpy as np
 from learners import export, qppo
 from learners.checkpoint import Checkpointer
 from learners.ppo import PPOConfig, legacy_config, make_inference_fn, make_train
-from learners.qppo import QPPOConfig
+from learners.qppo import QPPOConfig, thesis_ppo
+from learners.qppo import legacy_config as qppo_legacy_config
 from learners.rl_eval import episode_returns
 from tasks.rl import make
 from tasks.rl.fes_reach import TEST_TARGETS_DEG, FesReach, rollout, table1_metrics
@@ -54,6 +55,7 @@ class RLRun:
     seed: int = 0
     algo: str = "ppo"  # or "qppo"
     devices: int | None = None  # split the environments over this many devices (PPO); None: one device
+    qppo_variant: str = "thesis"  # Q-PPO: "thesis" (Table V, `learners.qppo.QPPOConfig()`) or "legacy"
 
 
 def config_for(env: str, **overrides) -> RLRun:
@@ -61,14 +63,17 @@ def config_for(env: str, **overrides) -> RLRun:
     if env not in DEFAULTS:
         raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENV_CHOICES)}")
     ppo_fields = {f.name for f in dataclasses.fields(PPOConfig)}
-    bad = set(overrides) - ppo_fields - {"fes_arm", "seed", "algo", "devices"}
+    bad = set(overrides) - ppo_fields - {"fes_arm", "seed", "algo", "devices", "qppo_variant"}
     if bad:
         raise ValueError(f"unknown option(s) {sorted(bad)}")
     rest = {k: v for k, v in overrides.items() if k not in ppo_fields}
     if rest.get("algo", "ppo") not in ("ppo", "qppo"):
         raise ValueError(f"algo must be 'ppo' or 'qppo', got {rest['algo']!r}")
-    # Q-PPO on the laparoscope starts from the thesis's Table V
-    base = QPPOConfig().ppo if (env, rest.get("algo")) == ("lap_reach", "qppo") else DEFAULTS[env]
+    if rest.get("qppo_variant", "thesis") not in ("thesis", "legacy"):
+        raise ValueError(f"qppo_variant must be 'thesis' or 'legacy', got {rest['qppo_variant']!r}")
+    base = DEFAULTS[env]
+    if rest.get("algo") == "qppo":
+        base = _qppo_base(env, rest.get("qppo_variant", "thesis"))
     ppo = dataclasses.replace(base, **{k: v for k, v in overrides.items() if k in ppo_fields})
     devices = rest.get("devices") or 1
     if devices > 1 and rest.get("algo") == "qppo":
@@ -79,6 +84,25 @@ def config_for(env: str, **overrides) -> RLRun:
     if rest.get("fes_arm", "model") not in ("model", "mjx"):
         raise ValueError(f"fes_arm must be 'model' or 'mjx', got {rest['fes_arm']!r}")
     return RLRun(env=env, ppo=ppo, **rest)
+
+
+def _qppo_base(env: str, variant: str) -> PPOConfig:
+    """Q-PPO's PPO settings: Table V's (`learners.qppo.thesis_ppo`) — on the laparoscope in full, elsewhere with
+    the environment's rollout sizes, budget and reward scale; the legacy variant as it ran (Table V's sizes on the
+    laparoscope, the environment's PPO defaults elsewhere)."""
+    if variant == "legacy":
+        return qppo_legacy_config().ppo if env == "lap_reach" else DEFAULTS[env]
+    if env == "lap_reach":
+        return thesis_ppo()
+    d = DEFAULTS[env]
+    return thesis_ppo(num_envs=d.num_envs, num_steps=d.num_steps, total_timesteps=d.total_timesteps,
+                      num_minibatches=d.num_minibatches, reward_scale=d.reward_scale)
+
+
+def qppo_config(run: RLRun) -> QPPOConfig:
+    """The Q-PPO config of `run` (its variant, with `run.ppo`)."""
+    base = QPPOConfig() if run.qppo_variant == "thesis" else qppo_legacy_config()
+    return dataclasses.replace(base, ppo=run.ppo)
 
 
 def build_env(run: RLRun, log: Callable[[str], None]):
@@ -184,12 +208,15 @@ def run(cfg: RLRun, out, log: Callable[[str], None] = print, progress_factory=No
     key = jax.random.PRNGKey(cfg.seed)
     train_env, eval_env, report = build_env(cfg, log)
     if cfg.algo == "qppo":
-        learner = qppo.make_train(dataclasses.replace(QPPOConfig(), ppo=cfg.ppo), train_env)
+        learner = qppo.make_train(qppo_config(cfg), train_env)
         ppo = learner.ppo
     else:
         learner = ppo = make_train(cfg.ppo, train_env)
     description = {"env": cfg.env, "algo": cfg.algo, "fes_arm": cfg.fes_arm, "seed": cfg.seed,
                    "ppo": export.jsonable(dataclasses.asdict(cfg.ppo))}
+    if cfg.algo == "qppo":
+        description["qppo"] = export.jsonable({k: v for k, v in dataclasses.asdict(qppo_config(cfg)).items()
+                                               if k != "ppo"})
     ck = Checkpointer(out / "checkpoints", every=max(1, cfg.ppo.num_updates // 10))
     bar = progress_factory(cfg.ppo.num_updates * cfg.ppo.batch_size, cfg.algo) if progress_factory else None
     t0 = time.perf_counter()
