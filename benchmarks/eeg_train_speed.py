@@ -36,7 +36,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=3)
     args = ap.parse_args()
     print(f"backend {jax.default_backend()} ({jax.devices()[0].device_kind}), {args.subjects} within-subject folds")
-    t, _ = bci.load_trials(bci.BCIJob(subjects=args.subjects, protocols=("within",)), progress=False)
+    t, _ = bci.load_trials(bci.BCIJob(subjects=args.subjects, protocols=("within",)))
     x = PP.filter_trials(t.x)
     st = SP.stack(bci.folds_for("within", t, 0), 64)
     print("| decoder | fold/epoch mode | first epoch (s, incl. compile) | later epochs (s/epoch) | steps/epoch × folds "

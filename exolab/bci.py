@@ -30,11 +30,12 @@ import json
 import pathlib
 import time
 import zlib
+from typing import Literal
 
 import jax
 import numpy as np
-from tqdm.auto import tqdm
 
+from exolab.progress import Progress
 from learners import classification_metrics as CM
 from learners import eeg_train as ET
 from learners.export import atomic_write, jsonable
@@ -63,28 +64,37 @@ class Source:
 
 @dataclasses.dataclass(frozen=True)
 class BCIJob:
-    data: str | None = None  # folder of BCI IV 2a or EEGMMIDB files; None = synthetic
-    subjects: int | None = None  # the first N subjects; None = 9 (BCI IV 2a, synthetic) or all in the folder
-    channels: str = "2a"  # EEGMMIDB: "2a" = BCI IV 2a's 22 electrodes, "all" = the 64
-    fs: float | None = None  # EEGMMIDB: resample to this rate (e.g. 250, BCI IV 2a's); None = 160 Hz
-    baselines: bool = True
-    n_perm: int = 100
-    window: str = "full"  # "full" = the study's 6 s from trial start, "mi" = 2–6 s
-    decoders: tuple[str, ...] = DECODERS
-    protocols: tuple[str, ...] = PROTOCOLS
-    optimizers: tuple[str, ...] = ("adam",)
-    lrs: tuple[float, ...] = (1e-3,)
-    epochs: int = 300
-    batch: int = 64
-    exclude_rejected: bool = True
-    seed: int = 0
-    fold_mode: str | None = None
-    epoch_mode: str | None = None
-    demo: bool = True
-    demo_trials: int = 12
+    """`exolab bci`: motor-imagery decoders within- and cross-subject, then the EEG-driven robot demo."""
+
+    data: str | None = None
+    """folder with A01T.gdf … A09E.gdf (or the .npz port) and A0xE.mat labels, or with EEGMMIDB's S###R##.edf (imagery
+    runs 4, 6, 8, 10, 12, 14); None: the synthetic generator"""
+    subjects: int | None = None  # the first N subjects (None: 9, or all in an EEGMMIDB folder)
+    channels: Literal["2a", "all"] = "2a"  # EEGMMIDB: BCI IV 2a's 22 electrodes or all 64
+    fs: float | None = None  # EEGMMIDB: resample to this rate, e.g. 250 (None: 160 Hz as recorded)
+    baselines: bool = True  # CSP + LDA, tangent space + logistic regression and permutation chance
+    permutations: int = 100  # label permutations for the chance level (0: none)
+    window: Literal["full", "mi"] = "full"  # full: the study's 6 s from trial start; mi: 2–6 s
+    decoders: tuple[str, ...] = DECODERS  # decoders to train (none: the baselines only)
+    protocols: tuple[str, ...] = ("within", "cross")
+    """within, cross, cv5 (MOABB's 5-fold), study_within, study_pooled (the study's)"""
+    optimizers: tuple[str, ...] = ("adam",)  # adam, radam
+    lrs: tuple[float, ...] = (1e-3,)  # learning rates
+    epochs: int = 300  # epochs per training
+    batch: int = 64  # minibatch size
+    keep_rejected: bool = False  # keep the trials the experts marked as artefacts
+    seed: int = 0  # PRNG seed and synthetic-data seed
+    fold_mode: Literal["vmap", "loop"] | None = None
+    """train the folds as one vmapped program or one after another (None: vmap on an accelerator, loop on CPU)"""
+    epoch_mode: Literal["scan", "host"] | None = None
+    """an epoch's minibatches as one jitted scan or one call each (None: scan for cnn_lstm on an accelerator, else
+    host; same result)"""
+    demo: bool = True  # the EEG-driven robot demo after the decoders
+    demo_trials: int = 12  # decoded trials the demo drives the robot with
 
     def __post_init__(self):
-        bad = [d for d in self.decoders if d not in DECODERS]  # an empty tuple: baselines only
+        object.__setattr__(self, "decoders", tuple(d for d in self.decoders if d != "none"))  # none: baselines only
+        bad = [d for d in self.decoders if d not in DECODERS]
         if bad:
             raise ValueError(f"unknown decoder(s) {bad}; choose from {', '.join(DECODERS)}")
         bad = [p for p in self.protocols if p not in PROTOCOLS]
@@ -104,7 +114,7 @@ class BCIJob:
             ET.TrainConfig(optimizer=o)  # validates
 
 
-def load_trials(job: BCIJob, progress: bool = True) -> tuple[EEG.Trials, Source]:
+def load_trials(job: BCIJob, progress: Progress | None = None) -> tuple[EEG.Trials, Source]:
     """The job's trials (µV, unfiltered) and what they are. EEGMMIDB: cue onset to + 4 s, imagery runs."""
     if job.data and EMI.is_eegmmidb(job.data):
         ids = EMI.subject_ids(job.data)[: job.subjects]
@@ -117,9 +127,14 @@ def load_trials(job: BCIJob, progress: bool = True) -> tuple[EEG.Trials, Source]
     parts = []
     n = job.subjects or 9
     todo = [(s, ss) for s in range(1, n + 1) for ss in (0, 1)]
-    for s, ss in tqdm(todo, desc="EEG sessions", disable=not progress, leave=False):
+    bar = progress("EEG sessions", len(todo), "session") if progress else None
+    for i, (s, ss) in enumerate(todo):
         rec = (EEG.load_bciiv2a(job.data, s, ss) if job.data else eeg_synth.recording(job.seed, s, ss))
-        parts.append(EEG.trials(rec, WINDOWS[job.window], exclude_rejected=job.exclude_rejected))
+        parts.append(EEG.trials(rec, WINDOWS[job.window], exclude_rejected=not job.keep_rejected))
+        if bar:
+            bar.update(i + 1)
+    if bar:
+        bar.close()
     name = f"BCI IV 2a ({job.data})" if job.data else f"the synthetic generator (seed {job.seed})"
     return EEG.Trials.concat(parts), Source(name, EEG.FS_HZ, PP.NOTCH_HZ, EEG.adjacency(), by_run=False)
 
@@ -187,20 +202,21 @@ def mcnemar_table(preds: dict, y_test: dict) -> tuple[str, list[dict]]:
     return "\n".join(lines) + "\n", out
 
 
-def run(job: BCIJob, out: pathlib.Path, progress: bool = True) -> dict:
+def run(job: BCIJob, out: pathlib.Path, progress: Progress | None = None) -> dict:
+    """The whole job into `out`; `progress` also turns on the trainers' own bars."""
     from exolab import bci_plots
 
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     t, src = load_trials(job, progress)
     print(f"{len(t)} trials of {len(np.unique(t.subject))} subjects from {src.name}"
-          + ("" if src.by_run else f", rejected trials {'excluded' if job.exclude_rejected else 'kept'}, "
+          + ("" if src.by_run else f", rejected trials {'kept' if job.keep_rejected else 'excluded'}, "
              f"window {WINDOWS[job.window]} s"))
     protocol_folds = {p: folds_for(p, t, job.seed, src.by_run) for p in job.protocols}
     if job.baselines:
         from exolab import bci_baselines
 
-        bci_baselines.run(t, src.fs, protocol_folds, out, job.n_perm, job.seed, src.classes)
+        bci_baselines.run(t, src.fs, protocol_folds, out, job.permutations, job.seed, src.classes)
         print("baselines:\n" + (out / "baselines.md").read_text())
     x = PP.filter_trials(t.x, fs=src.fs, notch=src.line_hz)
     source = src.name
@@ -216,7 +232,8 @@ def run(job: BCIJob, out: pathlib.Path, progress: bool = True) -> dict:
             tag = f"{protocol}_{name}_{opt}_{lr:g}"
             fitted = ET.fit(name, x, t.y, st, cfg, jax.random.fold_in(key, zlib.crc32(tag.encode()) % 2**31),
                             fold_mode=job.fold_mode, epoch_mode=job.epoch_mode,
-                            checkpoint_dir=out / "checkpoints" / tag, progress=progress, adjacency=src.adjacency)
+                            checkpoint_dir=out / "checkpoints" / tag, progress=progress is not None,
+                            adjacency=src.adjacency)
             pred = ET.predict(fitted, x, st["test"], cfg)
             pooled = []
             for i, f in enumerate(folds):

@@ -29,6 +29,7 @@ import json
 import pathlib
 import threading
 import time
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -38,6 +39,7 @@ from mujoco import mjx
 from bridge import boards, log, safety, trigno
 from bridge.loop import DEVICE_FAULTS, ControlLoop, LoopConfig
 from exolab.online_rig import RigProcess, RigSpec
+from exolab.progress import Progress, meta_progress
 from learners.export import atomic_write
 from learners.maml import make_maml
 from mjx_models import exo3
@@ -57,28 +59,30 @@ SIM_AUX = {"aux_width": 9, "aux_gyro": tuple(range(9))}  # the simulated rig's A
 
 @dataclasses.dataclass(frozen=True)
 class OnlineJob:
+    """`exolab bridge`: the study's online personalisation through the hardware bridge (its Figure 6)."""
+
     small_data: bool = False  # meta-train on the quick simulated dataset (tests)
-    meta_epochs: int = 100
-    reps_task1: int = 3
-    reps_task2: int = 5
-    move_s: float = 1.2  # each reach and each return
-    rest_s: float = 0.8
-    hold_s: float = 0.8
+    meta_epochs: int = 100  # meta-training epochs (as `exolab personalize`)
+    reps_task1: int = 3  # task-1 repetitions per phase, the first of them the support set
+    reps_task2: int = 5  # task-2 repetitions per phase (the study's)
+    move_s: float = 1.2  # each reach and each return, s
+    rest_s: float = 0.8  # rest between repetitions, s
+    hold_s: float = 0.8  # hold at the target, s
     settle_s: float = 1.5  # before the first repetition: the streams fill the decoder's buffers
     adapt_rest_s: float = 3.0  # the rest between the phases, while the adaptation runs beside the loop
     support_windows: int = 32  # decoder windows of the support repetition used to adapt (offline: 32 per shot)
-    adapt_steps: int = 2  # the adaptation beside the loop: the study's inner loop (2 SGD steps at 3e-4) ...
-    adapt_optimizer: str = "sgd"
-    adapt_lr: float = 3e-4  # ... or any other (e.g. 10 Adam steps at 1e-3)
-    rate_hz: float = 100.0
+    adapt_steps: int = 2
+    """gradient steps of the adaptation beside the loop (the study's inner loop: 2 SGD steps at 3e-4)"""
+    adapt_optimizer: Literal["sgd", "adam"] = "sgd"  # the adaptation's optimiser
+    adapt_lr: float = 3e-4  # the adaptation's learning rate (e.g. 10 Adam steps at 1e-3)
+    rate_hz: float = 100.0  # control-loop rate, Hz
     max_unacked: int = 10  # actuator commands left unacknowledged (and periods) before the loop stops (AckLost)
     assist: float = 0.5  # share of the PD + gravity law the exoskeleton gives (the offline generator's)
-    load_kg: float = 2.0
-    band_cm: float = 2.0
-    max_outside: float = 0.1
+    load_kg: float = 2.0  # load in the hand in task 2
+    band_cm: float = 2.0  # task 1: the hand must stay within this band around the displayed reach
+    max_outside: float = 0.1  # task 1: share of the time outside the band that still counts as success
     oracle: bool = False  # reference = the displayed movement 52 ms ahead instead of the decoder (upper bound)
-    seed: int = 0
-    out: str = "runs/bridge_personalize"
+    seed: int = 0  # PRNG seed
 
     def __post_init__(self):
         if self.adapt_optimizer not in ("sgd", "adam"):
@@ -92,6 +96,45 @@ class OnlineJob:
                 raise ValueError(f"{f} must be > 0, got {getattr(self, f)}")
         if self.reps_task2 < 0 or not 0 <= self.assist <= 1:
             raise ValueError(f"reps_task2 must be ≥ 0 and assist in [0, 1], got {self.reps_task2}, {self.assist}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Devices:
+    """Where the bridge's devices are: a simulated rig (`sim`) or a real one's ports."""
+
+    sim: bool = False  # simulated devices (boards on ptys, Trigno on TCP)
+    port: str | None = None  # real rig: the actuator board's serial port, e.g. /dev/ttyACM0
+    encoders: str | None = None  # real rig: the encoder board's serial port, e.g. /dev/ttyACM1
+    emg: str | None = None  # real rig: the Trigno EMG stream as HOST:PORT (its SDK's 50043)
+    aux: str | None = None
+    """real rig: the Trigno AUX (IMU) stream as HOST:PORT, 144 channels per frame (None: the EMG host, port 50044)"""
+    aux_gyro: tuple[int, ...] = (3, 4, 5, 12, 13, 14, 21, 22, 23)
+    """real rig: the 9 gyroscope channels among the AUX port's 144 (sensors 1–3 with the per-sensor order acc, gyro,
+    mag xyz; check your SDK's layout)"""
+
+    def ports(self) -> dict | None:
+        """`run`'s `ports` for a real rig, None for the simulated one; a ValueError where neither is named."""
+        real = [f for f in ("port", "encoders", "emg") if getattr(self, f)]
+        if real and self.sim:
+            raise ValueError("--sim runs simulated devices; leave out --port/--encoders/--emg, or drop --sim")
+        if real and len(real) < 3:
+            missing = sorted({"port", "encoders", "emg"} - set(real))
+            raise ValueError(f"the real rig needs --port, --encoders and --emg; missing: --{', --'.join(missing)}")
+        if not real and not self.sim:
+            raise ValueError("say where the devices are: --sim (simulated rig), or --port/--encoders/--emg")
+        if self.sim:
+            return None
+        emg = _host_port(self.emg)
+        return {"actuator": self.port, "encoders": self.encoders, "emg": emg,
+                "aux": _host_port(self.aux) if self.aux else (emg[0], 50044), "aux_width": trigno.AUX_CHANNELS,
+                "aux_gyro": tuple(self.aux_gyro)}
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"{text!r} is not HOST:PORT (e.g. 192.168.1.10:50043)")
+    return host, int(port)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,7 +213,7 @@ class SwappableDecoder:
         self.version += 1
 
 
-def meta_model(job: OnlineJob, out: pathlib.Path, progress=None) -> dict:
+def meta_model(job: OnlineJob, out: pathlib.Path, progress: Progress | None = None) -> dict:
     """Meta-train (or restore) the decoder on the 6 training users: dec, params, norm, maml, ds, split."""
     from exolab import personalize
     from learners.checkpoint import Checkpointer
@@ -193,12 +236,15 @@ def meta_model(job: OnlineJob, out: pathlib.Path, progress=None) -> dict:
     params = params0
     if not job.oracle:  # the oracle's reference needs no decoder
         ckpt = Checkpointer(out / "checkpoints" / "maml", every=mc.eval_every)
+        bar, on_epoch = meta_progress(progress, "meta-training", mc.epochs)
         description = {"decoder": dec.describe(), "maml": dataclasses.asdict(mc), "small_data": job.small_data,
                        "seed": job.seed, "learner": "maml"}
         state, _ = train(maml, params0, ts, personalize.seeded(split, 1), personalize.seeded(st, 1),
                          jax.random.split(jax.random.fold_in(key, 2), 1), epochs=mc.epochs,
-                         eval_every=mc.eval_every, checkpointer=ckpt, description=description, progress=progress)
+                         eval_every=mc.eval_every, checkpointer=ckpt, description=description, progress=on_epoch)
         ckpt.close()
+        if bar:
+            bar.close()
         params = state.params
     params = jax.tree.map(lambda a: a[0], params)
     user_id = int(np.unique(ds.user[split["test_tasks"]])[0])  # the first of the 2 users never trained on
@@ -225,9 +271,9 @@ def support_set(windows: list, ticks: list, m: int, horizon: int, stride: int):
     return x.astype(np.float32), y.astype(np.float32)
 
 
-def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | None = None,
-        ports: dict | None = None, t0: float | None = None) -> dict:
-    """The whole experiment; writes summary.json, summary.md, repetitions.csv, loop.jsonl and plots to job.out.
+def run(job: OnlineJob, out: pathlib.Path, progress: Progress | None = None, *, log_fn=print,
+        mm: dict | None = None, ports: dict | None = None, t0: float | None = None) -> dict:
+    """The whole experiment; writes summary.json, summary.md, repetitions.csv, loop.jsonl and plots to `out`.
 
     mm: the meta-model (`meta_model`'s dict; default: trained or restored here). ports: the devices'
     {"actuator", "encoders": serial ports, "emg": (host, port), "aux": (host, port), "aux_width": channels per
@@ -240,7 +286,7 @@ def run(job: OnlineJob = OnlineJob(), progress=None, log_fn=print, mm: dict | No
             raise ValueError(f"aux_gyro must name the 9 gyroscope channels among the {ports['aux_width']} AUX "
                              f"channels, got {ports['aux_gyro']}")
         _preflight(ports)  # a missing device fails now, not after minutes of meta-training
-    out = pathlib.Path(job.out)
+    out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if mm is None:
         t_start = time.perf_counter()

@@ -30,15 +30,16 @@ from mjx_models import load as load_robot
 
 @dataclasses.dataclass(frozen=True)
 class SimRig:
-    seconds: float = 4.0
-    rate_hz: float = 250.0
-    load_kg: float = 0.0
-    start_deg: tuple = (0.0, 0.0, 10.0)
-    reach_deg: tuple = (40.0, 20.0, 70.0)
+    """`exolab bridge --experiment tracking`: the PD + gravity law through the bridge against pure simulation."""
+
+    seconds: float = 4.0  # length of the reach and return, s
+    rate_hz: float = 250.0  # control-loop rate, Hz
+    load_kg: float = 0.0  # load in the hand
+    start_deg: tuple[float, ...] = (0.0, 0.0, 10.0)  # start posture (shoulder flexion, abduction, elbow), deg
+    reach_deg: tuple[float, ...] = (40.0, 20.0, 70.0)  # the reach's target posture, deg
     max_velocity_dps: float = 180.0  # the safety layer's velocity limit
     velocity_window_s: float = 0.004  # the loop's encoder-velocity window
-    delay_margin_ms: tuple = (5.0, 10.0, 20.0)  # extra actuation delays tried in pure simulation
-    out: str = "runs/bridge_sim"
+    delay_margin_ms: tuple[float, ...] = (5.0, 10.0, 20.0)  # extra actuation delays tried in pure simulation
 
 
 def reference(t: np.ndarray, rig: SimRig) -> np.ndarray:
@@ -117,8 +118,9 @@ class _Plant:
             self.steps += due
 
 
-def run(rig: SimRig = SimRig()) -> dict:
-    out = pathlib.Path(rig.out)
+def run(rig: SimRig, out: pathlib.Path, progress=None) -> dict:
+    """The tracking comparison into `out` (summary.json, plots); `progress` is unused (one short loop)."""
+    out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     robot = _robot(rig)
     data0 = jax.jit(robot.reset)(jax.random.PRNGKey(0)).data

@@ -23,9 +23,9 @@ import time
 
 import jax
 import numpy as np
-from tqdm.auto import tqdm
 
 from bridge import stim
+from exolab.progress import Progress
 from learners import event_detection, export, gait_train
 from learners.classification_metrics import confusion
 from learners.export import atomic_write, jsonable
@@ -34,22 +34,25 @@ from tasks import gait, gait_synth
 
 @dataclasses.dataclass(frozen=True)
 class GaitJob:
-    data: str | None = None  # folder holding gaitmap_feet/ and mobgap_lab/; None = synthetic only
-    fs: float = 100.0
-    window: int = 40
-    train_walks: int = 6
-    test_walks: int = 3
-    walk_s: float = 90.0
-    severity: float = 0.5
-    epochs: int = 15
-    units: int = 54
-    sweep_units: tuple = ()  # e.g. (8, 16, 32, 54, 96): the Figure 9 grid on synthetic → synthetic
+    """`exolab gait`: the thesis's gait-phase LSTM on synthetic and real walks, heel strikes, stimulation."""
+
+    data: str | None = None
+    """folder holding gaitmap_feet/ and mobgap_lab/ (e.g. ../shared/data); None: synthetic walks only"""
+    fs: float = 100.0  # sampling rate every recording is resampled to, Hz
+    window: int = 40  # samples per LSTM window
+    train_walks: int = 6  # synthetic training walks, one subject each
+    test_walks: int = 3  # synthetic test walks of other subjects
+    walk_s: float = 90.0  # length of each synthetic walk, s
+    severity: float = 0.5  # Parkinsonian gait severity of the synthetic walks, 0 = healthy … 1
+    epochs: int = 15  # training epochs
+    units: int = 54  # LSTM units (the thesis's)
+    sweep_units: tuple[int, ...] = ()
+    """also train these unit counts on synthetic → synthetic, e.g. 8,16,32,54,96 (the thesis's Figure 9)"""
     train_hop: int = 2  # windows every 2nd sample for the synthetic training set (halves its cost)
-    min_hold: int = 2  # debouncing of the class stream before switches count as heel strikes
-    tol_s: float = 0.05
-    stim_demo: bool = True
-    seed: int = 0
-    out: str = "runs/gait"
+    min_hold: int = 2  # samples a new class must hold before a switch counts as a heel strike
+    tol_s: float = 0.05  # heel strikes within this many seconds of the reference count as detected
+    stim: bool = True  # the stimulation demo: the decisions streamed to two simulated stimulator nodes over TCP
+    seed: int = 0  # PRNG and synthetic-data seed
 
     def __post_init__(self):
         if self.train_walks < 1 or self.test_walks < 1:
@@ -195,17 +198,18 @@ def stim_demo(stream: np.ndarray, rec) -> dict:
             "matches_schedule": bool(ok), "stream": stream, "pulse_times": pulses}
 
 
-def run(job: GaitJob, progress: bool = True) -> dict:
+def run(job: GaitJob, out: pathlib.Path, progress: Progress | None = None) -> dict:
+    """Every experiment, the units sweep and the stimulation demo into `out`; returns the summary."""
     from exolab import gait_plots
 
-    out = pathlib.Path(job.out)
+    out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     exps = _experiments(job)
     rows, traces, sweep = [], [], []
     key = jax.random.PRNGKey(job.seed)
-    bar = tqdm(exps, desc="gait experiments", disable=not progress)
-    for i, exp in enumerate(bar):
+    bar = progress("gait experiments", len(exps) + len(job.sweep_units), "training") if progress else None
+    for i, exp in enumerate(exps):
         fitted, scaler, n_train = _fit(exp, job, job.units, jax.random.fold_in(key, i))
         if i == 0:
             export_model(out / "model", fitted, scaler, job)
@@ -218,13 +222,20 @@ def run(job: GaitJob, progress: bool = True) -> dict:
         gait_plots.confusion(out / f"confusion_{_slug(exp.name)}.png", conf, exp.name)
         gait_plots.curves(out / f"curves_{_slug(exp.name)}.png", fitted.curves, exp.name)
         _write_tables(out, rows, job)
-    for units in tqdm(job.sweep_units, desc="units sweep", disable=not progress or not job.sweep_units):
+        if bar:
+            bar.update(i + 1, exp.name)
+    for j, units in enumerate(job.sweep_units):
+        if bar:
+            bar.update(len(exps) + j, f"units sweep: {units}")
         exp = exps[0]
         fitted, scaler, n_train = _fit(exp, job, int(units), jax.random.fold_in(key, 1000 + int(units)))
         for rec in exp.tests:
             if rec.name.startswith("synthetic"):
                 r = evaluate(fitted, scaler, rec, job.window, job.min_hold, job.tol_s)
                 sweep.append(_row(exp.name, rec.name, int(units), n_train, r, fitted, sweep=True))
+    if bar:
+        bar.update(len(exps) + len(job.sweep_units))
+        bar.close()
     if sweep:
         gait_plots.units_sweep(out / "units_sweep.png", sweep)
         rows += sweep
@@ -234,7 +245,7 @@ def run(job: GaitJob, progress: bool = True) -> dict:
                          job.min_hold)
     gait_plots.delays(out / "delays.png", traces)
     summary = {"job": dataclasses.asdict(job), "results": rows}
-    if job.stim_demo:
+    if job.stim:
         _, rec, r = traces[0]  # the first experiment's first test recording
         d = stim_demo(r["stream"], rec)
         gait_plots.stimulation(out / "stimulation.png", rec, d)

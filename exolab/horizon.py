@@ -21,6 +21,7 @@ import jax
 import numpy as np
 
 from exolab import personalize
+from exolab.progress import Progress
 from learners.export import atomic_write
 from learners.kinematic_baselines import score_all
 from tasks import myo
@@ -57,12 +58,33 @@ def default_horizon(train_errors: dict, cpr: int, multiple: float = NOISE_MULTIP
     return float(over[0] if over else max(train_errors))
 
 
-def run(out: pathlib.Path, horizons_ms=HORIZONS_MS, decoders: bool = False, base=None, log=print,
-        progress_factory=None) -> dict:
+@dataclasses.dataclass(frozen=True)
+class HorizonJob:
+    """The horizon sweep: the encoder extrapolations at every horizon and, with `decoders`, the learners."""
+
+    horizons: tuple[float, ...] = HORIZONS_MS  # prediction horizons to score, ms
+    decoders: bool = False  # also train and score the learners at every horizon (one `exolab personalize` each)
+    small: bool = False  # the quick simulated dataset
+    seeds: int | None = None  # the learners' seeds (None: exolab personalize's)
+    epochs: int | None = None  # the learners' outer epochs (None: exolab personalize's)
+    eval_every: int | None = None  # epochs between the learners' test evaluations (None: exolab personalize's)
+
+    def __post_init__(self):
+        if not self.horizons or min(self.horizons) <= 0:
+            raise ValueError(f"--horizons must be positive milliseconds, got {self.horizons}")
+
+
+def run(job: HorizonJob, out: pathlib.Path, progress: Progress | None = None, *,
+        base: personalize.PersonalizeConfig | None = None, log=print) -> dict:
     """The sweep into `out` (results.json, table.md, horizon.png); `base` is the PersonalizeConfig each horizon's
-    decoder run uses (default: `exolab personalize`'s)."""
-    out.mkdir(parents=True, exist_ok=True)
+    decoder run starts from (default: `exolab personalize`'s), with the job's settings applied."""
     base = base or personalize.default_config()
+    maml = {k: v for k, v in (("epochs", job.epochs), ("eval_every", job.eval_every)) if v is not None}
+    base = dataclasses.replace(base, small_data=job.small or base.small_data,
+                               seeds=base.seeds if job.seeds is None else job.seeds,
+                               maml=dataclasses.replace(base.maml, **maml))
+    horizons_ms = tuple(job.horizons)
+    out.mkdir(parents=True, exist_ok=True)
     key = jax.random.PRNGKey(0)
     ts, split, meta = personalize.build_data(base, key, log=log)
     if meta["kinematic_channels"] is None:
@@ -77,10 +99,9 @@ def run(out: pathlib.Path, horizons_ms=HORIZONS_MS, decoders: bool = False, base
     log(f"default-horizon rule: constant velocity on the training users exceeds {NOISE_MULTIPLE:g} × the encoder "
         f"noise ({NOISE_MULTIPLE * encoder_noise_deg(cpr):.3f} deg) first at {chosen:g} ms")
     learners = {}
-    if decoders:
+    if job.decoders:
         for h in horizons_ms:
-            r = personalize.run(dataclasses.replace(base, horizon_ms=float(h)), out / f"h{h:g}ms", log=log,
-                                progress_factory=progress_factory)
+            r = personalize.run(dataclasses.replace(base, horizon_ms=float(h)), out / f"h{h:g}ms", progress, log=log)
             learners[h] = {name: float(np.mean(v["rmse_deg"])) for name, v in r["final"].items()
                            if name not in BASELINES.values()}
     results = {"horizons_ms": list(horizons_ms), "train_users_rmse_deg": train_err, "test_users_rmse_deg": test_err,

@@ -25,12 +25,13 @@ import dataclasses
 import json
 import pathlib
 import time
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from exolab.progress import Progress, meta_progress
 from learners import export
 from learners.checkpoint import Checkpointer
 from learners.kinematic_baselines import best_fit, score_all, target_offsets
@@ -46,24 +47,44 @@ DECODER_ALIASES = {"attention": "attention_cnn_lstm", "ibpa": "parallel_cnn_lstm
 
 @dataclasses.dataclass(frozen=True)
 class PersonalizeConfig:
-    data: str = "synthetic"  # or "ninapro"
+    """`exolab personalize`: meta-train a decoder by MAML, personalise it to unseen users, compare baselines."""
+
+    data: Literal["synthetic", "ninapro"] = "synthetic"  # simulated exo3 users, or real NinaPro DB1 recordings
     data_dir: str | None = None  # ninapro: the folder of S<n>_A1_E1.mat files (None: ../shared/data's)
-    test_subjects: tuple[int, ...] | None = None  # ninapro: None = the highest-numbered third of the folder's
-    calibrate: bool = True  # ninapro: targets relative to each subject's rest posture (tasks.ninapro), all learners
-    full: bool = False
+    test_subjects: tuple[int, ...] | None = None
+    """ninapro: subjects to personalise to, never meta-trained on (None: the highest-numbered third of the folder's)"""
+    calibration: bool = True  # ninapro: targets relative to each subject's rest posture (tasks.ninapro), all learners
+    full: bool = False  # the study's scale: 4000 epochs, 5 seeds, 16 windows per shot, ≈21 s repetitions
     small_data: bool = False  # the quick simulated dataset (tests, notebook)
     decoder: str = "attention_cnn_lstm"
-    seeds: int = 1
+    """attention_cnn_lstm (alias attention), bilstm, cnn_bilstm or parallel_cnn_lstm (alias ibpa)"""
+    seeds: int = 1  # random restarts run as one vmapped program
     maml: MAMLConfig = MAMLConfig(epochs=100, eval_every=25, windows_per_shot=8, eval_windows_per_shot=32)
-    pooled_lr: float = 1e-3
-    scratch_steps: int = 10
-    scratch_lr: float = 1e-3
-    horizon_ms: float | None = None  # time to the last predicted sample (synthetic data; None: the dataset's)
+    pooled_lr: float = 1e-3  # Adam learning rate of the pooled (standalone) model
+    scratch_steps: int = 10  # Adam steps of the from-scratch baseline on the new task's support shots
+    scratch_lr: float = 1e-3  # its learning rate
+    horizon_ms: float | None = None
+    """time from the window's end to the last predicted sample (synthetic data; None: the dataset's, see
+    docs/s1_personalisation.md)"""
     kinematics_only: bool = True  # also train the kinematics-only decoder (the headline comparison)
-    prior: str = "auto"  # synthetic data: decoders predict the correction to this encoder extrapolation
-    # ("velocity" or "acceleration", fit tuned on the training tasks; "auto": whichever of the two is better
-    # there), the change from the last reading ("hold"), or the angles themselves ("none", the study's)
-    devices: int = 1  # split the seeds over this many devices (seeds must divide)
+    prior: Literal["auto", "none", "hold", "velocity", "acceleration"] = "auto"
+    """synthetic data: the decoders predict the correction to this extrapolation of the encoder channels (fit tuned on
+    the training tasks; auto: the better of velocity and acceleration there; none: the angles themselves, as the
+    study's decoder)"""
+    devices: int = 1  # split the seeds over this many devices (seeds must be a multiple)
+
+    def __post_init__(self):
+        from learners.networks.decoders import DECODERS
+
+        if DECODER_ALIASES.get(self.decoder, self.decoder) not in DECODERS:
+            raise ValueError(f"unknown --decoder {self.decoder!r}; choose from {', '.join(DECODERS)} "
+                             f"(or the aliases {', '.join(DECODER_ALIASES)})")
+        if self.data != "ninapro" and (self.data_dir or self.test_subjects or not self.calibration):
+            raise ValueError("--data-dir, --test-subjects and --no-calibration apply to --data ninapro")
+        if self.seeds < 1:
+            raise ValueError(f"--seeds must be >= 1, got {self.seeds}")
+        if self.horizon_ms is not None and not self.horizon_ms > 0:
+            raise ValueError(f"--horizon-ms must be > 0, got {self.horizon_ms}")
 
 
 def default_config(full: bool = False, data: str = "synthetic") -> PersonalizeConfig:
@@ -106,7 +127,7 @@ def _ninapro_data(cfg: PersonalizeConfig):
         raise ValueError(f"test subjects {test_s} must be some, not all, of the subjects in {folder}: {subjects}"
                          + (f" ({unknown} are not there)" if unknown else ""))
     train_s = [s for s in subjects if s not in test_s]
-    ts = ninapro.load_tasks(folder, subjects=subjects, calibrate=cfg.calibrate)
+    ts = ninapro.load_tasks(folder, subjects=subjects, calibrate=cfg.calibration)
     subj = np.array([int(n.split("/")[0][1:]) for n in ts.task_names])
     mov = np.array([int(n.split("/")[1][1:]) for n in ts.task_names])
     train_t = np.flatnonzero(np.isin(subj, train_s) & (mov <= 9))
@@ -119,7 +140,7 @@ def _ninapro_data(cfg: PersonalizeConfig):
                                    f"{ninapro.subject_label(test_s)} movements 10-12",
                        "train_subjects": train_s, "test_subjects": test_s, "data_dir": str(folder),
                        "targets": "22 glove sensors (raw units" + (", relative to the subject's rest posture)"
-                                                                    if cfg.calibrate else ")"),
+                                                                    if cfg.calibration else ")"),
                        "targets_in_rad": False, "sample_hz": 100.0,
                        "stride_samples": 1}
 
@@ -139,7 +160,8 @@ def seed_mesh(devices: int, seeds: int):
     return device_mesh(devices)
 
 
-def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress_factory=None) -> dict[str, Any]:
+def run(cfg: PersonalizeConfig, out: pathlib.Path, progress: Progress | None = None, *, key=None,
+        log=print) -> dict[str, Any]:
     """The whole job; writes checkpoints, export, results.json, summary.md and plots under `out`."""
     out.mkdir(parents=True, exist_ok=True)
     key = jax.random.PRNGKey(0) if key is None else key
@@ -178,12 +200,12 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, key=None, log=print, progress
                                                        meta["targets_in_rad"])
     for name, learner in learners:
         ckpt = Checkpointer(out / "checkpoints" / name, every=mc.eval_every)
-        bar = progress_factory(name, mc.epochs) if progress_factory else None
+        bar, on_epoch = meta_progress(progress, name, mc.epochs)
         t = time.perf_counter()
         states[name], histories[name] = train(
             learner, params0, ts, pools, norm, keys, epochs=mc.epochs, eval_every=mc.eval_every,
             evaluate=evaluators.get(name, evaluate), checkpointer=ckpt, description=description | {"learner": name},
-            progress=(lambda e, n, r, bar=bar: bar.update(e, r)) if bar else None, mesh=mesh)
+            progress=on_epoch, mesh=mesh)
         ckpt.close()
         if bar:
             bar.close()

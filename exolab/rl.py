@@ -13,11 +13,13 @@ import json
 import pathlib
 import time
 from collections.abc import Callable
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from exolab.progress import Progress
 from learners import export, qppo
 from learners.checkpoint import Checkpointer
 from learners.ppo import PPOConfig, legacy_config, make_inference_fn, make_train
@@ -201,7 +203,29 @@ def evaluate(run: RLRun, env, policy, key) -> dict:
     return {"table1": table, "curves": curves, "spasm": spasm}
 
 
-def run(cfg: RLRun, out, log: Callable[[str], None] = print, progress_factory=None) -> dict:
+@dataclasses.dataclass(frozen=True)
+class RLJob:
+    """`exolab rl`: train PPO or Q-PPO on one environment and evaluate it the way its study did."""
+
+    env: Literal["cartpole", "mountaincar", "fes", "lap_reach", "car_nav"] = "cartpole"  # the environment
+    algo: Literal["ppo", "qppo"] = "ppo"  # PPO, or the thesis's Q-PPO
+    steps: int | None = None  # total environment steps (None: the environment's, DEFAULTS)
+    envs: int | None = None  # parallel environments (None: the environment's, DEFAULTS)
+    fes_arm: Literal["model", "mjx"] = "model"  # fes: train on the study's learned arm model or the MJX arm itself
+    seed: int = 0  # PRNG seed
+    devices: int | None = None  # PPO: split the environments over this many devices (envs must divide)
+
+
+def run(job: RLJob, out, progress: Progress | None = None, *, log: Callable[[str], None] = print) -> dict:
+    """`run_config` of the environment's default run with the job's settings."""
+    overrides = {k: v for k, v in (("total_timesteps", job.steps), ("num_envs", job.envs), ("devices", job.devices))
+                 if v is not None}
+    cfg = config_for(job.env, seed=job.seed, fes_arm=job.fes_arm, algo=job.algo, **overrides)
+    cfg.ppo.validate()
+    return run_config(cfg, out, progress, log=log)
+
+
+def run_config(cfg: RLRun, out, progress: Progress | None = None, *, log: Callable[[str], None] = print) -> dict:
     """Train, evaluate, plot and export into `out`; resumes a killed training from `out/checkpoints`."""
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -218,7 +242,8 @@ def run(cfg: RLRun, out, log: Callable[[str], None] = print, progress_factory=No
         description["qppo"] = export.jsonable({k: v for k, v in dataclasses.asdict(qppo_config(cfg)).items()
                                                if k != "ppo"})
     ck = Checkpointer(out / "checkpoints", every=max(1, cfg.ppo.num_updates // 10))
-    bar = progress_factory(cfg.ppo.num_updates * cfg.ppo.batch_size, cfg.algo) if progress_factory else None
+    bar = progress(cfg.algo, cfg.ppo.num_updates * cfg.ppo.batch_size, "env-step") if progress else None
+    on_steps = (lambda n, r: bar.update(n, f"return {r['episode_return']:.2f}")) if bar else None
     t0 = time.perf_counter()
     mesh = None
     if cfg.devices and cfg.devices > 1:
@@ -227,7 +252,7 @@ def run(cfg: RLRun, out, log: Callable[[str], None] = print, progress_factory=No
         mesh = device_mesh(cfg.devices)
         log(f"environments split over {cfg.devices} devices ({jax.devices()[0].device_kind})")
     ts, history = learner.run(key, chunk=max(1, cfg.ppo.num_updates // 50), checkpointer=ck,
-                              description=description, progress_fn=bar.update if bar else None, mesh=mesh)
+                              description=description, progress_fn=on_steps, mesh=mesh)
     ts = ts.base if cfg.algo == "qppo" else ts
     train_s = time.perf_counter() - t0
     if bar:

@@ -19,13 +19,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import pathlib
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.stats
 
-from exolab.personalize import BASELINE_NAMES, decoder_prior, paired
+from exolab.personalize import BASELINE_NAMES, DECODER_ALIASES, decoder_prior, paired
+from exolab.progress import Progress, meta_progress
 from learners.checkpoint import Checkpointer
 from learners.export import atomic_write
 from learners.kinematic_baselines import score_all
@@ -262,9 +264,43 @@ def write_outputs(out: pathlib.Path, results: dict, seeds: int) -> None:
     plt.close(fig)
 
 
-def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool, scenarios=myo.SCENARIOS,
-        key=None, log=print, bar_factory=None, dataset=None, outer_decay: str = "constant",
-        movement_split: str = "load") -> dict:
+@dataclasses.dataclass(frozen=True)
+class ScenariosJob:
+    """The four adaptation scenarios: MAML against the standalone model over seeds (the study's Fig. 5)."""
+
+    scenarios: tuple[str, ...] = myo.SCENARIOS  # the scenarios to run (tasks.myo.SCENARIOS)
+    decoder: str = "attention"  # attention, bilstm, cnn_bilstm or ibpa (or personalize's full names)
+    seeds: int = 5  # seeds, each with its own split and initialisation
+    epochs: int = 4000  # outer epochs
+    eval_every: int | None = None  # epochs between evaluations (None: epochs/10)
+    windows: int = 16  # windows drawn per repetition
+    outer_decay: Literal["constant", "cosine"] = "constant"
+    """MAML's outer learning rate over the epochs: constant (the study's) or cosine decay to a tenth"""
+    movement_split: Literal["load", "random"] = "load"
+    """new_movements: train on the unloaded and test on the loaded movements (load), or a random 11:3 split of the 14
+    movements per seed (random)"""
+    small: bool = False  # the quick simulated dataset
+
+    def __post_init__(self):
+        from learners.networks.decoders import DECODERS
+
+        bad = [s for s in self.scenarios if s not in myo.SCENARIOS]
+        if DECODER_ALIASES.get(self.decoder, self.decoder) not in DECODERS or bad or self.seeds < 1:
+            raise ValueError(f"need a decoder of {', '.join(DECODERS)}, scenarios of {', '.join(myo.SCENARIOS)} "
+                             f"and --seeds >= 1 (got {self.decoder!r}, {bad or self.scenarios}, {self.seeds})")
+
+
+def run(job: ScenariosJob, out: pathlib.Path, progress: Progress | None = None, *, log=print) -> dict:
+    """`compare` with the job's settings."""
+    mc = MAMLConfig(epochs=job.epochs, eval_every=job.eval_every or max(1, job.epochs // 10),
+                    windows_per_shot=job.windows)
+    return compare(out, DECODER_ALIASES.get(job.decoder, job.decoder), mc, job.seeds, job.small, job.scenarios,
+                   log=log, progress=progress, outer_decay=job.outer_decay, movement_split=job.movement_split)
+
+
+def compare(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool, scenarios=myo.SCENARIOS,
+            key=None, log=print, progress: Progress | None = None, dataset=None, outer_decay: str = "constant",
+            movement_split: str = "load") -> dict:
     """All `scenarios` into `out`, resuming a stopped run of the same settings (see the module docstring).
     `dataset` replaces the simulated one (then `small` only names it in the run's description); `outer_decay`
     is MAML's outer learning-rate schedule (`learners.maml.outer_adam`)."""
@@ -297,10 +333,9 @@ def run(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool
         ds = dataset or myo_cache.dataset(myo.small_config() if small else myo.default_config(), key, log=log)
     for sc in todo:
         n_learners = 3 if kinematic_channels(ds.tasks) else 2
-        bar = bar_factory(sc, n_learners * mc.epochs) if bar_factory else None
-        progress = (lambda e, n, r, bar=bar: bar.update(e, r)) if bar else None
+        bar, on_epoch = meta_progress(progress, sc, n_learners * mc.epochs)
         try:
-            results[sc] = run_scenario(ds, sc, decoder, mc, seeds, key, progress, out / "checkpoints", description,
+            results[sc] = run_scenario(ds, sc, decoder, mc, seeds, key, on_epoch, out / "checkpoints", description,
                                        outer_decay, movement_split)
         finally:
             if bar:

@@ -21,11 +21,13 @@ import itertools
 import json
 import pathlib
 import time
+from typing import Literal
 
 import jax
 import numpy as np
 
 from exolab import personalize
+from exolab.progress import Progress
 from learners.export import atomic_write
 from learners.kinematic_baselines import score_all
 from learners.maml import MAMLConfig, decoder_predict, make_maml
@@ -105,8 +107,52 @@ def _na(e: Exception) -> dict:
     return {"status": "N/A", "reason": f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"}
 
 
+@dataclasses.dataclass(frozen=True)
+class SweepJob:
+    """The study's Table I grid: every (decoder, N-way, K-shot) meta-trained by MAML with `seeds` restarts."""
+
+    models: tuple[str, ...] = ("attention", "bilstm", "cnn_bilstm", "ibpa")  # decoders (personalize's names)
+    ways: tuple[int, ...] = (5, 8, 10)  # N-way values (tasks per outer epoch)
+    shots: tuple[int, ...] = (1, 2, 3, 4)  # K-shot values (support repetitions per task)
+    seeds: int = 5  # random restarts per configuration
+    epochs: int = 4000  # outer epochs per configuration
+    eval_every: int | None = None  # epochs between evaluations (None: epochs/4, at most 100)
+    windows: int = 16  # windows drawn per repetition
+    scenario: str = "new_users"  # adaptation scenario (tasks.myo.SCENARIOS)
+    small: bool = False  # the quick simulated dataset (tests, smoke runs)
+    devices: int = 1  # split each configuration's seeds over this many devices
+    group: Literal["none", "ways", "all"] = "none"
+    """train configurations together as one padded program (same episodes and losses): ways = the N values of each
+    decoder and K, all = every configuration of a decoder"""
+    decimate: int | None = None
+    """the recurrent decoders read the window as means of blocks of this many samples (None:
+    learners.networks.decoders.DEFAULT_DECIMATE)"""
+
+    def __post_init__(self):
+        from learners.networks.decoders import DECODERS
+        from tasks.myo import SCENARIOS
+
+        bad = [m for m in self.models if personalize.DECODER_ALIASES.get(m, m) not in DECODERS]
+        if bad:
+            raise ValueError(f"unknown model(s) {bad}; choose from attention, bilstm, cnn_bilstm, ibpa")
+        if self.scenario not in SCENARIOS:
+            raise ValueError(f"unknown --scenario {self.scenario!r}; choose from {', '.join(SCENARIOS)}")
+        if self.seeds < 1 or min(self.ways + self.shots, default=0) < 1:
+            raise ValueError("--seeds, --ways and --shots must be positive")
+
+
+def run(job: SweepJob, out: pathlib.Path, progress: Progress | None = None, *, log=print) -> list[dict]:
+    """`sweep` of the job's grid into `out`."""
+    mc = MAMLConfig(epochs=job.epochs, eval_every=job.eval_every or max(1, min(100, job.epochs // 4)),
+                    windows_per_shot=job.windows)
+    data_cfg = dataclasses.replace(personalize.default_config(), small_data=job.small)
+    return sweep(out, [personalize.DECODER_ALIASES.get(m, m) for m in job.models], job.ways, job.shots, job.seeds,
+                 mc, data_cfg, scenario=job.scenario, progress=progress, log=log, devices=job.devices,
+                 group=job.group, decimate=job.decimate)
+
+
 def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLConfig, data_cfg, key=None,
-          scenario: str = "new_users", bar_factory=None, log=print, devices: int = 1,
+          scenario: str = "new_users", progress: Progress | None = None, log=print, devices: int = 1,
           group: str = "none", decimate: int | None = None) -> list[dict]:
     """Run every (decoder, N, K) not already in out/configs; write the CSV, Markdown table and plots.
     `devices` > 1 splits each configuration's seeds over that many devices; `group`: see the module;
@@ -122,15 +168,17 @@ def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLCo
     if todo:
         ts, split, meta = personalize.build_data(data_cfg, key, scenario=scenario, log=log)
         st = stats(ts, split["train_tasks"], split["train_shots"])
-        bar = bar_factory(len(todo)) if bar_factory else None
+        bar = progress("sweep", len(todo), "config") if progress else None
+        done = []
 
         def store(dec, n, k, rec):
             rec |= {"decoder": dec, "ways": n, "shots": k, "seeds": seeds, "epochs": maml_cfg.epochs}
             if decimate is not None and dec in RECURRENT:
                 rec["decimate"] = decimate
             atomic_write(out / "configs" / f"{config_name(dec, n, k)}.json", (json.dumps(rec) + "\n").encode())
+            done.append(config_name(dec, n, k))
             if bar:
-                bar.update(1)
+                bar.update(len(done))
 
         def run_alone(dec, n, k):
             try:
@@ -141,7 +189,7 @@ def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLCo
 
         for members in groups:
             if bar:
-                bar.set_postfix_str(" + ".join(config_name(*g) for g in members))
+                bar.update(len(done), " + ".join(config_name(*g) for g in members))
             if len(members) == 1:
                 store(*members[0], run_alone(*members[0]))
                 continue

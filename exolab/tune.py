@@ -15,11 +15,13 @@ import json
 import pathlib
 import time
 from collections.abc import Callable
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from exolab.progress import Progress
 from learners import payload_classifier as PC
 from learners import quantize as QZ
 from learners import torque_predictor as TP
@@ -37,17 +39,19 @@ ROBOTS = ("elbow1", "exo3")
 
 @dataclasses.dataclass(frozen=True)
 class TuneJob:
-    robot: str = "elbow1"
+    """`exolab tune`: controller parameters tuned by gradient descent through the MJX simulator."""
+
+    robot: Literal["elbow1", "exo3"] = "elbow1"  # elbow1: admittance M, D and feed-forward gain; exo3: PD gains
     steps: int = 60  # optimiser steps per tuning
-    lr: float = 0.1
-    tune_cycles: int = 2  # elbow1: flexion-extensions per tuning rollout (evaluation uses the protocol's 10)
-    eval_cycles: int = 10
-    predictor_hidden: int = 16
-    seed: int = 0
+    lr: float = 0.1  # Adam learning rate
+    tune_cycles: int = 2  # elbow1: flexion-extensions per tuning rollout (evaluation uses eval_cycles)
+    eval_cycles: int = 10  # elbow1: flexion-extensions of the transparency test
+    predictor_hidden: int = 16  # elbow1: LSTM units of the torque predictor
+    seed: int = 0  # PRNG seed
     payloads_kg: tuple[float, ...] = (0.0, 1.1)  # the study's test conditions
     function_payloads_kg: tuple[float, ...] = (0.0, 0.55, 1.1)  # tuning M(m_p), D(m_p)
     users: tuple[tuple[float, float], ...] = ((155.0, 50.0), (165.0, 60.0), (172.0, 70.0), (180.0, 82.0),
-                                             (190.0, 95.0))  # exo3: (height cm, mass kg)
+                                             (190.0, 95.0))  # exo3: simulated users (height cm, mass kg)
 
     def __post_init__(self):
         if self.robot not in ROBOTS:
@@ -83,7 +87,7 @@ def elbow_objective(robot, proto: T.Protocol, param_fn):
     return objective
 
 
-def tune_elbow(job: TuneJob, progress_factory=None, header="elbow_int8.h") -> dict:
+def tune_elbow(job: TuneJob, progress=None, header="elbow_int8.h") -> dict:
     """Both tunings, the torque predictor, the payload classifier, their int8 versions (C header at
     `header`) and the transparency test; returns the results dict."""
     robot = load("elbow1")
@@ -93,14 +97,14 @@ def tune_elbow(job: TuneJob, progress_factory=None, header="elbow_int8.h") -> di
     t0 = time.perf_counter()
     per = tune(elbow_objective(robot, proto, lambda r, c: per_payload_params(r)),
                {k: jnp.float32(v) for k, v in hand.items()}, T.conditions(job.payloads_kg),
-               dataclasses.replace(cfg, per_condition=True), progress=_progress(progress_factory, "per payload", cfg))
+               dataclasses.replace(cfg, per_condition=True), progress=_progress(progress, "per payload", cfg))
     t_per = time.perf_counter() - t0
     # start from the hand-tuned line: M(0) = 0.1, M(1.1) = 0.199
     raw_fn = {"M0": hand["M"], "M1": (_inv_softplus(0.199) - hand["M"]) / 1.1, "D0": hand["D"], "D1": 0.0, "ff": 1.0}
     t0 = time.perf_counter()
     fn = tune(elbow_objective(robot, proto, lambda r, c: function_params(r, c["payload_kg"])),
               {k: jnp.float32(v) for k, v in raw_fn.items()}, T.conditions(job.function_payloads_kg), cfg,
-              progress=_progress(progress_factory, "M(m_p), D(m_p)", cfg))
+              progress=_progress(progress, "M(m_p), D(m_p)", cfg))
     t_fn = time.perf_counter() - t0
 
     predictor = train_predictor(robot, job)
@@ -228,7 +232,7 @@ def _gains(raw) -> X.PDGains:
     return X.PDGains(kp=32.0 * jnp.exp(raw["kp"]), kd=4.5 * jnp.exp(raw["kd"]))
 
 
-def tune_exo3(job: TuneJob, progress_factory=None) -> dict:
+def tune_exo3(job: TuneJob, progress=None) -> dict:
     robot = load("exo3")
     proto = S.Protocol()
     users = {"height_cm": jnp.asarray([u[0] for u in job.users], jnp.float32),
@@ -241,7 +245,7 @@ def tune_exo3(job: TuneJob, progress_factory=None) -> dict:
     cfg = TuneConfig(steps=job.steps, lr=job.lr, chunk=max(1, min(10, job.steps)))
     t0 = time.perf_counter()
     res = tune(objective, {"kp": jnp.zeros(3), "kd": jnp.zeros(3)}, users, cfg,
-               progress=_progress(progress_factory, "Kp, Kd", cfg))
+               progress=_progress(progress, "Kp, Kd", cfg))
     t_tune = time.perf_counter() - t0
 
     @jax.jit
@@ -268,10 +272,10 @@ def tune_exo3(job: TuneJob, progress_factory=None) -> dict:
 def _progress(factory, name: str, cfg: TuneConfig) -> Callable | None:
     if factory is None:
         return None
-    bar = factory(name, cfg.steps)
+    bar = factory(f"tune {name}", cfg.steps, "step")
 
     def update(done, loss):
-        bar.update(done, float(jnp.mean(loss)))
+        bar.update(done, f"loss {float(jnp.mean(loss)):.4f}")
         if done >= cfg.steps:
             bar.close()
 
@@ -338,15 +342,16 @@ def format_summary(r: dict) -> str:
     return "\n".join(lines)
 
 
-def run(job: TuneJob, out: pathlib.Path, log: Callable[[str], None] = print, progress_factory=None) -> dict:
+def run(job: TuneJob, out: pathlib.Path, progress: Progress | None = None, *,
+        log: Callable[[str], None] = print) -> dict:
     """Tune, evaluate, write results.json, summary.md and plots to `out`; returns the results."""
     from exolab import tune_plots
 
     out.mkdir(parents=True, exist_ok=True)
     if job.robot == "elbow1":
-        r = tune_elbow(job, progress_factory, header=out / "elbow_int8.h")
+        r = tune_elbow(job, progress, header=out / "elbow_int8.h")
     else:
-        r = tune_exo3(job, progress_factory)
+        r = tune_exo3(job, progress)
     summary = format_summary(r)
     log(summary)
     plots = tune_plots.plot_results(r, out)

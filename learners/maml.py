@@ -60,34 +60,47 @@ class EpisodeSource(Protocol):
 class MAMLConfig:
     """The study's defaults: inner SGD 3e-4 × 2 steps, outer Adam 0.01, meta-batch 12, 4000 epochs.
 
-    n_way: tasks per outer epoch (the meta-batch); k_shot: support repetitions per task (the rest of the
-    task's shots are its query set); windows_per_shot: random windows drawn from each repetition.
-    eval_every: epochs between the interleaved fine-tune-and-test evaluations on the test tasks.
+    The adaptation options default to the study's plain MAML.
 
-    Adaptation options (defaults: the study's plain MAML):
-    inner_lr_mode: "fixed"; "per_param" (Meta-SGD: one learned rate per parameter element); "per_layer_step"
-      (MAML++'s LSLR: one learned rate per parameter array, weight and bias separately as in MAML++'s code, per
-      inner step). Learned rates start at inner_lr, are meta-parameters (outer optimiser, checkpoints), kept as
-      logarithms (always positive; an outer Adam step changes them by about outer_lr relatively) and multiply the
-      inner optimiser's step by rate / inner_lr.
-    rates_outer_lr: Adam's learning rate for the learned rates' logarithms (their own outer optimiser, beside the
-      network's); None: the network's outer optimiser updates them too.
-    multi_step_loss: MAML++'s multi-step loss: the outer objective weights the query loss after every inner step
-      (`msl_weights`), annealed to the last step's alone over msl_epochs outer epochs (the per-step query losses
-      are computed throughout: one more forward pass per inner step).
-    first_order_until: first-order meta-gradients for the first N outer epochs, second order after (MAML++'s
-      derivative-order annealing); 0: never (first_order decides). The switch reads the traced epoch, so the
-      program is the second-order one throughout: it changes the gradient, not the cost.
-    adapt_only: "all", or "head" (ANIL: the inner loop adapts only the `head` entries; the rest still get
-      meta-gradients through the adapted head). head: top-level parameter names (under "params" for flax
-      variables); () picks the entry named "head", else the highest-numbered "Dense_<i>" (flax's last auto-named
-      Dense) — the output layer of every decoder in learners/networks/decoders.py.
-    outer_clip: clip the meta-gradient to this global norm before the outer optimiser (None: no clipping).
+    Attributes:
+        inner_lr: inner-loop learning rate (the start of learned ones)
+        inner_steps: inner-loop gradient steps
+        inner_optimizer: the inner loop's optimiser, sgd or adam
+        outer_lr: the outer Adam's learning rate
+        n_way: tasks per outer epoch (the meta-batch)
+        k_shot: support repetitions per task (the rest of the task's shots are its query set)
+        windows_per_shot: random windows drawn from each repetition
+        eval_windows_per_shot: windows per repetition in the evaluations
+        epochs: outer epochs
+        eval_every: epochs between the interleaved fine-tune-and-test evaluations on the test tasks
+        first_order: first-order meta-gradients throughout
+        eval_chunk: test tasks adapted at once (vmapped) during evaluation
+        inner_lr_mode: fixed; per_param (Meta-SGD: one learned rate per parameter element); per_layer_step
+            (MAML++'s LSLR: one learned rate per parameter array, weight and bias separately as in MAML++'s code,
+            per inner step). Learned rates start at inner_lr, are meta-parameters (outer optimiser, checkpoints),
+            kept as logarithms (always positive; an outer Adam step changes them by about outer_lr relatively)
+            and multiply the inner optimiser's step by rate / inner_lr.
+        rates_outer_lr: Adam's learning rate for the learned rates' logarithms (their own outer optimiser, beside
+            the network's); None: the network's outer optimiser updates them too.
+        multi_step_loss: MAML++'s multi-step loss: the outer objective weights the query loss after every inner
+            step (`msl_weights`), annealed to the last step's alone over msl_epochs outer epochs (the per-step
+            query losses are computed throughout: one more forward pass per inner step).
+        msl_epochs: epochs over which the multi-step loss anneals to the last step (MAML++ anneals over 10 of
+            its 100 epochs; 10 % of the study's 4000)
+        first_order_until: first-order meta-gradients for the first N outer epochs, second order after (MAML++'s
+            derivative-order annealing); 0: never (first_order decides). The switch reads the traced epoch, so
+            the program is the second-order one throughout: it changes the gradient, not the cost.
+        adapt_only: all, or head (ANIL: the inner loop adapts only the `head` entries; the rest still get
+            meta-gradients through the adapted head).
+        head: top-level parameter names (under "params" for flax variables); () picks the entry named "head",
+            else the highest-numbered "Dense_<i>" (flax's last auto-named Dense), the output layer of every
+            decoder in learners/networks/decoders.py.
+        outer_clip: clip the meta-gradient to this global norm before the outer optimiser (None: no clipping).
     """
 
     inner_lr: float = 3e-4
     inner_steps: int = 2
-    inner_optimizer: str = "sgd"  # or "adam"
+    inner_optimizer: str = "sgd"
     outer_lr: float = 0.01
     n_way: int = 12
     k_shot: int = 1
@@ -96,13 +109,13 @@ class MAMLConfig:
     epochs: int = 4000
     eval_every: int = 100
     first_order: bool = False
-    eval_chunk: int = 1  # test tasks adapted at once (vmapped) during evaluation
-    inner_lr_mode: str = "fixed"  # or "per_param" (Meta-SGD), "per_layer_step" (LSLR)
+    eval_chunk: int = 1
+    inner_lr_mode: str = "fixed"
     rates_outer_lr: float | None = None
     multi_step_loss: bool = False
-    msl_epochs: int = 400  # MAML++ anneals over 10 of its 100 epochs; 10 % of the study's 4000
+    msl_epochs: int = 400
     first_order_until: int = 0
-    adapt_only: str = "all"  # or "head" (ANIL)
+    adapt_only: str = "all"
     head: tuple[str, ...] = ()
     outer_clip: float | None = None
 

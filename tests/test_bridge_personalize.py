@@ -160,12 +160,12 @@ def _untrained_meta_model(user):
 
 def test_online_personalisation_runs_through_the_bridge_and_swaps_parameters_without_stopping(tmp_path, user):
     job = BP.OnlineJob(reps_task1=1, reps_task2=1, move_s=0.6, rest_s=0.35, hold_s=0.4, settle_s=1.0,
-                       adapt_rest_s=1.5, support_windows=16, out=str(tmp_path / "online"), max_unacked=100)
+                       adapt_rest_s=1.5, support_windows=16, max_unacked=100)
     # max_unacked=100: the simulated rig shares 2 loaded cores with the other test workers and this is not a
     # timing test (a board silent for 10 periods stopping the loop is tests/test_bridge_faults.py's)
     lines = []
-    s = BP.run(job, mm=_untrained_meta_model(user), log_fn=lines.append)
     out = tmp_path / "online"
+    s = BP.run(job, out, mm=_untrained_meta_model(user), log_fn=lines.append)
     for name in ("summary.json", "summary.md", "repetitions.csv", "loop.jsonl", "session.png", "figure6.png"):
         assert (out / name).exists(), name
     assert s["stopped"] == "done" and json.loads((out / "summary.json").read_text())["ticks"] == s["ticks"]
@@ -199,7 +199,7 @@ def test_the_real_rig_path_talks_to_devices_it_did_not_start(tmp_path, user):
     from exolab.online_rig import RigProcess, RigSpec
 
     job = BP.OnlineJob(reps_task1=1, reps_task2=1, move_s=0.6, rest_s=0.35, hold_s=0.4, settle_s=1.0,
-                       adapt_rest_s=1.5, support_windows=16, out=str(tmp_path / "real"))
+                       adapt_rest_s=1.5, support_windows=16)
     mm = _untrained_meta_model(user)
     reps, _, end = BP.timeline(job)
     plan = BP.Plan(tuple(reps), (0.0, 0.0, 10.0), job.move_s, job.rest_s, job.hold_s)
@@ -211,7 +211,7 @@ def test_the_real_rig_path_talks_to_devices_it_did_not_start(tmp_path, user):
     lines = []
     try:
         t0 = rig.start(at=time.monotonic() + 25.0)  # the host compiles first; the wearer follows the cues
-        s = BP.run(job, mm=mm, ports=ports, t0=t0, log_fn=lines.append)
+        s = BP.run(job, tmp_path / "real", mm=mm, ports=ports, t0=t0, log_fn=lines.append)
     finally:
         rig.kill()
     assert s["stopped"] == "done" and s["decoder_versions"] == [0, 1]

@@ -37,7 +37,7 @@ def test_bridge_sim_runs_hardware_in_the_loop(tmp_path, capsys):
     (["--port", "a", "--encoders", "b", "--emg", "nohost"], "is not HOST:PORT"),
     (["--port", "a", "--encoders", "b", "--emg", "h:1", "--experiment", "tracking"], "--sim only"),
     (["--sim", "--adapt-steps", "0"], "adapt_steps must be ≥ 1"),
-    (["--port", "a", "--encoders", "b", "--emg", "h:1", "--aux-gyro", "x"], "give 9 comma-separated channel"),
+    (["--port", "a", "--encoders", "b", "--emg", "h:1", "--aux-gyro", "x"], "--aux-gyro"),
     (["--port", "/nonexistent/tty", "--encoders", "b", "--emg", "h:1"], "cannot open /nonexistent/tty"),
 ])
 def test_bridge_says_what_is_wrong_with_its_devices(argv, says, capsys):

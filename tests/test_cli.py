@@ -1,35 +1,167 @@
 """The `exolab` CLI: --help everywhere, `models`, and `simulate` on a small subset."""
 
+import dataclasses
 import json
+import re
 import subprocess
 import sys
 
 import matplotlib.pyplot as plt
 import pytest
 
-from exolab.cli import build_parser, main
+from exolab.cli import COMMANDS, main
 from mjx_models import ALL_MODELS
 
 
 @pytest.mark.parametrize("argv", [["--help"], ["simulate", "--help"], ["models", "--help"]])
 def test_help_on_every_subcommand(argv, capsys):
-    with pytest.raises(SystemExit) as e:
-        main(argv)
-    assert e.value.code == 0
+    assert main(argv) == 0
     assert "usage: exolab" in capsys.readouterr().out
 
 
+def _help(command: str, capsys, *extra: str) -> str:
+    """`exolab <command> --help` as one line of words (tyro's boxes and line breaks removed)."""
+    assert main([command, *extra, "--help"]) == 0
+    return " ".join(re.sub("[│╭╮╰╯─]", " ", capsys.readouterr().out).split())
+
+
 def test_every_subcommand_has_help_text():
-    sub = next(a for a in build_parser()._actions if a.dest == "command")
-    for name, parser in sub.choices.items():
-        assert parser.description, name
+    for name, command in COMMANDS.items():
+        assert command.summary and command.description, name
 
 
 @pytest.mark.parametrize("command", ["personalize", "sweep", "scenarios"])
 def test_jobs_on_the_simulated_dataset_say_where_it_is_cached(command, capsys):
-    with pytest.raises(SystemExit):
-        main([command, "--help"])
-    assert "EXOLAB_CACHE_DIR=off" in " ".join(capsys.readouterr().out.split())
+    assert "EXOLAB_CACHE_DIR=off" in _help(command, capsys)
+
+
+def _shown(value) -> str:
+    if isinstance(value, tuple):
+        return ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value) or "''"
+    return str(value)
+
+
+def _fields(config):
+    """(field, default) of a config and of the configs nested in it, as the CLI flattens them."""
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            yield from _fields(value)
+        else:
+            yield f, value
+
+
+# one field's help text per job: the comment (or docstring) beside the field in its config class
+DOCS = {
+    "personalize": ("--seeds", "random restarts run as one vmapped program"),
+    "horizon": ("--horizons", "prediction horizons to score, ms"),
+    "sweep": ("--windows", "windows drawn per repetition"),
+    "scenarios": ("--outer-decay", "constant (the study's) or cosine decay to a tenth"),
+    "rl": ("--fes-arm", "fes: train on the study's learned arm model or the MJX arm itself"),
+    "tune": ("--tune-cycles", "elbow1: flexion-extensions per tuning rollout"),
+    "bci": ("--permutations", "label permutations for the chance level"),
+    "gait": ("--walk-s", "length of each synthetic walk, s"),
+    "bridge": ("--adapt-lr", "the adaptation's learning rate"),
+    "simulate": ("--no-render", "also an offscreen rendered frame of each robot"),
+}
+
+
+@pytest.mark.parametrize("command", sorted(DOCS))
+def test_help_shows_each_fields_doc_and_the_dataclass_default(command, capsys):
+    text = _help(command, capsys)
+    flag, doc = DOCS[command]
+    assert re.search(rf"{re.escape(flag)}\b[^│]*?{re.escape(doc)}", text), (flag, doc)
+    cls = COMMANDS[command].config
+    cls = cls if isinstance(cls, type) else cls([])
+    checked = 0
+    text = text[text.index("show this help message and exit"):]  # the options, after the description
+    for f, value in _fields(cls()):
+        nested = isinstance(value, tuple) and any(isinstance(v, tuple) for v in value)
+        if nested or not isinstance(value, bool | int | float | str | tuple):
+            continue
+        at = re.search(rf" --{f.name.replace('_', '-')}[ ,]", text)
+        assert at, f.name
+        # the first default printed after the flag is its own: the dataclass's (a change to either shows here)
+        after = text[at.start():]
+        printed = after[after.index("(default: "):].replace(" ", "")  # a long default may be wrapped
+        assert printed.startswith(f"(default:{_shown(value)})".replace(" ", "")), f.name
+        checked += 1
+    assert checked >= 2
+
+
+def test_help_defaults_follow_a_preset_and_the_chosen_experiment(capsys):
+    from exolab import bridge_sim, personalize
+
+    full = personalize.default_config(full=True)
+    assert f"outer epochs (default: {full.maml.epochs})" in _help("personalize", capsys, "--full")
+    assert f"control-loop rate, Hz (default: {bridge_sim.SimRig().rate_hz})" in _help(
+        "bridge", capsys, "--experiment", "tracking")
+
+
+@pytest.mark.parametrize("suffix", [".toml", ".json"])
+def test_a_batch_job_takes_a_config_file_and_flags_override_it(suffix, tmp_path, monkeypatch):
+    from exolab import sweep
+
+    seen = []
+
+    def run(cfg, out, progress=None):  # the job itself is tests/test_sweep.py's
+        seen.append((cfg, out))
+        out.mkdir(parents=True)
+        (out / "table.md").write_text("the table")
+        return []
+
+    monkeypatch.setattr(sweep, "run", run)
+    path = tmp_path / f"grid{suffix}"
+    values = {"models": ["bilstm"], "ways": [2, 3], "seeds": 3, "small": True, "group": "ways"}
+    path.write_text(json.dumps(values) if suffix == ".json" else
+                    'models = ["bilstm"]\nways = [2, 3]\nseeds = 3\nsmall = true\ngroup = "ways"\n')
+    assert main(["sweep", "--config", str(path), "--seeds", "2", "--out", str(tmp_path / "o")]) == 0
+    cfg, out = seen[0]
+    assert (cfg.models, cfg.ways, cfg.seeds, cfg.small, cfg.group) == (("bilstm",), (2, 3), 2, True, "ways")
+    assert cfg.shots == sweep.SweepJob().shots and out == tmp_path / "o"
+
+
+@pytest.mark.parametrize("command", ["scenarios", "horizon", "bci", "rl"])
+def test_every_batch_job_reads_a_config_file(command, tmp_path, monkeypatch):
+    import importlib
+
+    module = importlib.import_module(f"exolab.{command}")
+    seen = []
+    monkeypatch.setattr(module, "run", lambda cfg, out, progress=None: seen.append(cfg) or {})
+    field = {"scenarios": ("seeds", 2), "horizon": ("seeds", 2), "bci": ("epochs", 7), "rl": ("seed", 4)}[command]
+    path = tmp_path / "job.toml"
+    path.write_text(f"{field[0]} = {field[1]}\n")
+    assert main([command, "--config", str(path), "--out", str(tmp_path / "o")]) == 0
+    assert getattr(seen[0], field[0]) == field[1]
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["sweep", "--seeds", "many"], "--seeds"),
+    (["sweep", "--ways", "5,x"], "--ways"),
+    (["scenarios", "--outer-decay", "step"], "--outer-decay"),
+    (["sweep", "--no-such-flag", "1"], "--no-such-flag"),
+])
+def test_a_bad_value_is_refused_naming_the_flag(argv, says, capsys):
+    assert main(argv) == 2
+    assert says in capsys.readouterr().err
+
+
+def test_a_bad_config_file_is_refused_clearly(tmp_path, capsys):
+    assert main(["sweep", "--config", str(tmp_path / "missing.toml")]) == 2
+    assert "error: --config" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("seeds = [\n")
+    assert main(["sweep", "--config", str(bad)]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text("sedes = 3\n")
+    assert main(["sweep", "--config", str(unknown)]) == 2
+    assert "--sedes" in capsys.readouterr().err
+
+
+def test_an_unknown_command_is_refused(capsys):
+    assert main(["train"]) == 2
+    assert "unknown command 'train'" in capsys.readouterr().err
 
 
 def test_module_entry_point_runs():

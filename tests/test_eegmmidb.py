@@ -90,8 +90,8 @@ def test_bci_job_on_a_real_subject_writes_baselines_decoders_and_mcnemar(tmp_pat
     from exolab import bci
 
     job = bci.BCIJob(data=str(DATA), subjects=1, protocols=("within",), decoders=("eegnet",),
-                     optimizers=("adam", "radam"), epochs=1, batch=16, n_perm=2)
-    summary = bci.run(job, tmp_path, progress=False)
+                     optimizers=("adam", "radam"), epochs=1, batch=16, permutations=2)
+    summary = bci.run(job, tmp_path)
     assert {(r["optimizer"], r["fold"], r["n_test"]) for r in summary["results"]} == {("adam", "S1", 30),
                                                                                       ("radam", "S1", 30)}
     md = (tmp_path / "baselines.md").read_text()

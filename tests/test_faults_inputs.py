@@ -65,13 +65,13 @@ def test_a_tuple_in_a_run_description_resumes_finished_scenarios(tmp_path, monke
     monkeypatch.setattr(scenarios, "kinematic_channels", lambda ts: None)  # no simulated data to look at
     kw = dict(decoder="bilstm", mc=_ConfigWithTuple(epochs=2, eval_every=1), seeds=1, small=True,
               scenarios=["new_users"], log=lambda s: None)
-    scenarios.run(tmp_path, **kw)
+    scenarios.compare(tmp_path, **kw)
     assert json.loads((tmp_path / "scenarios" / "new_users.json").read_text())["description"]["maml"]["hidden"] \
         == [16, 8]
-    again = scenarios.run(tmp_path, **kw)
+    again = scenarios.compare(tmp_path, **kw)
     assert runs == [1] and again["new_users"] == RESULT, "the finished scenario is kept, not rerun"
     with pytest.raises(ValueError, match=r"different run \(maml.hidden: \[16, 8\] there, \[16, 4\] here"):
-        scenarios.run(tmp_path, **(kw | {"mc": _ConfigWithTuple(epochs=2, eval_every=1, hidden=(16, 4))}))
+        scenarios.compare(tmp_path, **(kw | {"mc": _ConfigWithTuple(epochs=2, eval_every=1, hidden=(16, 4))}))
 
 
 # --- --out -----------------------------------------------------------------------------------------------

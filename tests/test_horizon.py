@@ -19,7 +19,7 @@ def test_the_rule_picks_the_shortest_horizon_where_constant_velocity_leaves_the_
 
 def test_kinematic_sweep_writes_a_table_a_plot_and_errors_that_grow_with_horizon(tmp_path):
     base = dataclasses.replace(personalize.default_config(), small_data=True)
-    r = horizon.run(tmp_path, (40, 200), base=base, log=lambda *a: None)
+    r = horizon.run(horizon.HorizonJob(horizons=(40, 200)), tmp_path, base=base, log=lambda *a: None)
     cv = horizon.BASELINES["velocity"]
     hold = horizon.BASELINES["hold"]
     for errs in (r["train_users_rmse_deg"], r["test_users_rmse_deg"]):

@@ -85,7 +85,7 @@ def test_paired_comparison_of_identical_losses_is_no_difference_not_an_error():
 
 def test_cli_maml_flags_reach_the_config_and_bad_ones_are_refused(monkeypatch, tmp_path, capsys):
     seen = []
-    monkeypatch.setattr(personalize, "run", lambda cfg, out, **kw: seen.append(cfg))
+    monkeypatch.setattr(personalize, "run", lambda cfg, out, progress=None: seen.append(cfg))
     assert cli.main(["personalize", "--out", str(tmp_path), "--inner-optimizer", "adam", "--inner-steps", "10",
                      "--inner-lr", "1e-3", "--inner-lr-mode", "per_layer_step", "--multi-step-loss", "--outer-clip",
                      "1", "--adapt-only", "head", "--epochs", "7"]) == 0

@@ -31,10 +31,10 @@ class _Kill(Exception):
 
 def _bar(seen, kill_at=None):
     class Bar:
-        def __init__(self, name, total):
+        def __init__(self, name, total, unit):
             assert total == 12, "the three learners' epochs"
 
-        def update(self, epoch, record):
+        def update(self, epoch, note=""):
             if epoch == kill_at:
                 raise _Kill
             seen.append(epoch)
@@ -49,7 +49,7 @@ def test_killed_run_resumes_to_the_uninterrupted_result_and_finished_scenarios_a
     ds = tiny_dataset()
     mc = MAMLConfig(epochs=4, eval_every=2, n_way=4, windows_per_shot=2, eval_windows_per_shot=2)
     kw = dict(decoder="bilstm", mc=mc, seeds=2, small=True, scenarios=["new_users"], dataset=ds, log=lambda s: None)
-    full = scenarios.run(tmp_path / "full", **kw)
+    full = scenarios.compare(tmp_path / "full", **kw)
     r = full["new_users"]
     assert len(r["maml"]) == 2 and np.all(np.isfinite(r["maml"])) and r["p"] is not None
     a, b = (myo.scenario_split(ds, "new_users", seed=s)["test_tasks"] for s in (0, 1))
@@ -59,10 +59,10 @@ def test_killed_run_resumes_to_the_uninterrupted_result_and_finished_scenarios_a
     assert (tmp_path / "full" / "fig5.png").stat().st_size > 5000
     seen = []
     with pytest.raises(_Kill):  # killed in MAML's epoch 3, after its epoch-2 checkpoint
-        scenarios.run(tmp_path / "killed", **kw, bar_factory=_bar(seen, kill_at=3))
+        scenarios.compare(tmp_path / "killed", **kw, progress=_bar(seen, kill_at=3))
     assert seen == [1, 2] and not (tmp_path / "killed" / "scenarios").exists()
     seen.clear()
-    resumed = scenarios.run(tmp_path / "killed", **kw, bar_factory=_bar(seen))
+    resumed = scenarios.compare(tmp_path / "killed", **kw, progress=_bar(seen))
     assert seen == list(range(3, 13)), "MAML resumes after its checkpoint, then the other learners train"
     for k in ("maml", "standalone", "pooled_finetuned", "maml_kinematics"):
         np.testing.assert_allclose(resumed["new_users"][k], full["new_users"][k], rtol=1e-5)
@@ -71,20 +71,20 @@ def test_killed_run_resumes_to_the_uninterrupted_result_and_finished_scenarios_a
         raise AssertionError("a finished scenario must not be trained again")
 
     monkeypatch.setattr(scenarios, "run_scenario", no_training)
-    again = scenarios.run(tmp_path / "killed", **(kw | {"dataset": None}))
+    again = scenarios.compare(tmp_path / "killed", **(kw | {"dataset": None}))
     assert again["new_users"]["maml"] == resumed["new_users"]["maml"]
     with pytest.raises(ValueError, match="different run .seeds: 2 there, 3 here"):
-        scenarios.run(tmp_path / "killed", **(kw | {"seeds": 3}))
+        scenarios.compare(tmp_path / "killed", **(kw | {"seeds": 3}))
     with pytest.raises(ValueError, match="different run .outer_decay: None there, cosine here"):
-        scenarios.run(tmp_path / "killed", **kw, outer_decay="cosine")
+        scenarios.compare(tmp_path / "killed", **kw, outer_decay="cosine")
     with pytest.raises(ValueError, match="outer learning-rate decay must be one of constant, cosine"):
-        scenarios.run(tmp_path / "killed", **kw, outer_decay="step")
+        scenarios.compare(tmp_path / "killed", **kw, outer_decay="step")
 
 
 @pytest.mark.parametrize("movement_split", ["load", "random"])
 def test_all_four_scenarios_run_end_to_end(tmp_path, movement_split):
     mc = MAMLConfig(epochs=2, eval_every=1, n_way=4, k_shot=1, windows_per_shot=2, eval_windows_per_shot=2)
-    r = scenarios.run(tmp_path, "attention_cnn_lstm", mc, 2, True, dataset=tiny_dataset(), log=lambda *a: None,
+    r = scenarios.compare(tmp_path, "attention_cnn_lstm", mc, 2, True, dataset=tiny_dataset(), log=lambda *a: None,
                       movement_split=movement_split)
     assert list(r) == list(myo.SCENARIOS)
     for res in r.values():
