@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: run test lint bench clean
+.PHONY: run test lint bench gallery clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,10 @@ test: lint
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/sim_throughput.py
+
+# docs/gallery.md from the figures in results/ (captions and commands in docs/gallery.py)
+gallery: $(STAMP)
+	$(BIN)/python docs/gallery.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache

@@ -1,0 +1,140 @@
+"""Write docs/gallery.md: every figure under results/ with what it shows and the command that made it.
+
+    python docs/gallery.py          (or `make gallery`)
+
+The figures are the recorded runs' own (results/README.md names their machines and dates); this script only
+lists them, and fails where a figure has no caption here or a caption has no figure.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+# (section, docs page, [(folder under results/, the command that made it, {figure: what it shows})])
+GALLERY = [
+    ("S1 · myoelectric personalisation", "s1_personalisation.md", [
+        ("scenarios_h100", "exolab scenarios --epochs 4000 --seeds 5 --eval-every 100", {
+            "fig5.png": "MAML against the standalone model over 5 seeds, new users with new movements (the "
+                        "study's Fig. 5; one H100, the first of the four scenarios)"}),
+        ("s1_horizon", "exolab horizon --decoders --horizons 52,80,250", {
+            "horizon.png": "joint-angle RMSE on the unseen users against the prediction horizon, for the "
+                           "encoder extrapolations and the learners",
+            "h80ms/prediction.png": "a held-out prediction of the personalised decoder at the 80 ms horizon"}),
+        ("personalize_ninapro/calibrated", "exolab personalize --data ninapro --seeds 3", {
+            "curves.png": "NinaPro DB1, targets relative to the rest posture: query loss of every learner against "
+                          "epochs",
+            "prediction.png": "NinaPro DB1, calibrated: a held-out subject's glove channels and the predictions"}),
+        ("personalize_ninapro/raw", "exolab personalize --data ninapro --seeds 3 --no-calibration", {
+            "curves.png": "NinaPro DB1, raw glove units: query loss of every learner against epochs",
+            "prediction.png": "NinaPro DB1, raw glove units: a held-out prediction"}),
+        ("adaptation_ninapro_cpu", "python benchmarks/adaptation_variants.py --data ninapro --seeds 3 --epochs 100 "
+         "--variants adam10", {
+             "curves_adam10.png": "MAML with a 10-step Adam inner loop on NinaPro DB1: learning curves over 3 "
+                                  "seeds"}),
+    ]),
+    ("S3 / S4 · reinforcement learning", "s4_laparoscope.md", [
+        ("rl_lap_reach_qppo", "exolab rl --env lap_reach --algo qppo", {
+            "learning_curve.png": "Q-PPO on the laparoscope reach: training return against environment steps",
+            "lap_success.png": "the trained Q-PPO agent's success rate in each of the four target regions"}),
+        ("ppo_vs_brax_cpu", "python benchmarks/ppo_vs_brax.py --envs inverted_pendulum --seeds 3 --num-envs 32 "
+         "--steps 51200 --num-evals 11 --eval-envs 16", {
+             "run1_perstep_reset/ppo_vs_brax.png": "our PPO with per-step resets against Brax's ppo.train on "
+                                                   "inverted_pendulum (results/ppo_vs_brax_cpu/README.md: the "
+                                                   "commit it ran)",
+             "run2/ppo_vs_brax.png": "our PPO's defaults against its earlier behaviour (LEGACY) on "
+                                     "inverted_pendulum (results/ppo_vs_brax_cpu/README.md: its variants)",
+             "run3/ppo_vs_brax.png": "our PPO's defaults against Brax's ppo.train in one process on "
+                                     "inverted_pendulum"}),
+    ]),
+    ("S5 · gait-phase detection", "s5_gait.md", [
+        ("gait_cpu", "exolab gait --data ../shared/data --sweep-units 8,16,32,54,96", {
+            "trace_synthetic.png": "a synthetic test walk: the LSTM's phase decisions and heel strikes against "
+                                   "the reference",
+            "trace_gaitmap_bout1.png": "gaitmap's two-foot walk: decisions and detected heel strikes",
+            "trace_mobgap_001.png": "mobgap's lower-back recording: decisions and detected heel strikes",
+            "delays.png": "heel-strike detection delays per experiment",
+            "units_sweep.png": "accuracy against LSTM units, synthetic to synthetic (the thesis's Figure 9)",
+            "stimulation.png": "the decisions streamed to two simulated stimulator nodes over TCP: commands and "
+                               "pulses"}),
+    ]),
+    ("S6 · EEG motor imagery", "s6_bci.md", [
+        ("bci_eegmmidb_baselines_perm20", "exolab bci --data ../shared/data/eegmmidb --decoders none --protocols "
+         "within,cross,cv5,study_within,study_pooled --permutations 20", {
+             "confusion_baselines.png": "CSP + LDA and tangent space + LR on the real EEGMMIDB subjects: "
+                                        "confusion matrices"}),
+        ("bci_eegmmidb_within300", "exolab bci --data ../shared/data/eegmmidb --decoders cnn_lstm,eegnet "
+         "--protocols within --no-baselines --epochs 300 --batch 16", {
+             "curves_within.png": "CNN-LSTM and EEGNet on EEGMMIDB, split by run: training and validation curves",
+             "confusion_within.png": "CNN-LSTM and EEGNet on EEGMMIDB: test confusion matrices"}),
+        ("bci_h100", "exolab bci", {
+            "curves_within.png": "the three decoders within-subject on synthetic data, 300 epochs on one H100: "
+                                 "training and validation curves",
+            "confusion_within.png": "the three decoders within-subject: test confusion matrices",
+            "curves_cross.png": "the three decoders leave-one-subject-out, 15 epochs: training and validation "
+                                "curves",
+            "confusion_cross.png": "the three decoders leave-one-subject-out: test confusion matrices"}),
+        ("bci_cpu_grid", "exolab bci --subjects 3 --window mi --protocols within --decoders astgcn --optimizers "
+         "adam,radam --lrs 1e-3,5e-4 --epochs 10 --no-demo", {
+             "curves_within.png": "ASTGCN under Adam and RAdam at two learning rates (a 10-epoch smoke run)"}),
+        ("bci_cpu_radam60", "exolab bci --subjects 3 --window mi --protocols within --decoders astgcn --optimizers "
+         "adam,radam --lrs 1e-3 --epochs 60 --no-demo", {
+             "curves_within.png": "ASTGCN under Adam against RAdam at 60 epochs"}),
+        ("bci_cpu_cross", "exolab bci --subjects 3 --window mi --protocols cross --epochs 30 --no-demo", {
+            "curves_cross.png": "the three decoders leave-one-subject-out at 30 epochs: curves",
+            "confusion_cross.png": "the three decoders leave-one-subject-out at 30 epochs: confusion matrices"}),
+    ]),
+    ("The hardware bridge", "bridge.md", [
+        ("bridge_sim", "exolab bridge --sim --experiment tracking", {
+            "tracking.png": "exo3 through the bridge's control loop against pure simulation: joint angles"}),
+        ("bridge_personalize/sgd2_study", "exolab bridge --sim", {
+            "figure6.png": "online personalisation with the study's adaptation (2 SGD steps): Figure 6's measures "
+                           "before and after",
+            "session.png": "the study's adaptation: the session's traces through the bridge"}),
+        ("bridge_personalize/adam10", "exolab bridge --sim --adapt-steps 10 --adapt-optimizer adam --adapt-lr 1e-3 "
+         "--adapt-rest-s 6", {
+             "figure6.png": "10 Adam steps: Figure 6's measures before and after",
+             "session.png": "10 Adam steps: the session's traces"}),
+        ("bridge_personalize/oracle", "exolab bridge --sim --oracle", {
+            "figure6.png": "the displayed movement as the reference (the upper bound): Figure 6's measures",
+            "session.png": "the oracle reference: the session's traces"}),
+    ]),
+]
+
+
+def render() -> str:
+    lines = ["# Figure gallery", "",
+             "Every figure of the recorded runs in `results/`: what it shows and the command that made it "
+             "(`results/README.md` names each run's machine and date, the system's page its versions and "
+             "numbers). Written by `python docs/gallery.py` (`make gallery`).", ""]
+    for section, page, runs in GALLERY:
+        lines += [f"## {section}", "", f"More on [{page}]({page}).", ""]
+        for folder, command, figures in runs:
+            for name, caption in figures.items():
+                path = f"../results/{folder}/{name}"
+                lines += [f"![{caption}]({path})", "", f"{caption[0].upper()}{caption[1:]}. `{command}`", ""]
+    return "\n".join(lines)
+
+
+def check() -> list[str]:
+    """Figures under results/ without a caption here, and captions without a figure."""
+    listed = {f"{folder}/{name}" for _, _, runs in GALLERY for folder, _, figures in runs for name in figures}
+    present = {str(p.relative_to(ROOT / "results")) for p in (ROOT / "results").rglob("*.png")}
+    return ([f"no caption for results/{p}" for p in sorted(present - listed)]
+            + [f"no figure results/{p}" for p in sorted(listed - present)])
+
+
+def main() -> int:
+    problems = check()
+    if problems:
+        print("\n".join(problems), file=sys.stderr)
+        return 1
+    (ROOT / "docs" / "gallery.md").write_text(render())
+    print(f"wrote {ROOT / 'docs' / 'gallery.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
