@@ -2,6 +2,7 @@
 
     python benchmarks/myo_dataset.py              # the study's full scale
     python benchmarks/myo_dataset.py --small      # the CI config
+    python benchmarks/myo_dataset.py --emg musculo   # EMG from each user's MyoSuite/MoBL arm (tasks/musculo.py)
 
 Prints generation wall time, the TaskSet's size in memory, peak RSS, the time
 a fresh process takes to load it from `tasks.myo_cache` instead (a temporary
@@ -14,6 +15,7 @@ simulated users are too alike).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import resource
 import subprocess
 import sys
@@ -33,8 +35,10 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--small", action="store_true", help="the small config used by the tests")
     p.add_argument("--seeds", type=int, default=3, help="user splits for the personalisation gap")
+    p.add_argument("--emg", default="torque", choices=myo.EMG_SOURCES, help="MyoConfig.emg_source (default: torque)")
     args = p.parse_args()
     cfg = myo.small_config() if args.small else myo.default_config()
+    cfg = dataclasses.replace(cfg, emg_source=args.emg)
     t0 = time.perf_counter()
     ds = myo.make_dataset(cfg, jax.random.PRNGKey(0))
     wall = time.perf_counter() - t0
@@ -48,8 +52,11 @@ def main() -> None:
         myo_cache.dataset(cfg, jax.random.PRNGKey(0), cache_dir=cache, log=lambda s: None)  # simulates, writes
         write = time.perf_counter() - t0
         load = ("import time; t0 = time.perf_counter(); import jax; from tasks import myo, myo_cache\n"
-                f"t = time.perf_counter(); ds = myo_cache.dataset(myo.{'small' if args.small else 'default'}_config(), "
-                f"jax.random.PRNGKey(0), cache_dir={cache!r}, log=print)\n"
+                "import dataclasses\n"
+                f"cfg = dataclasses.replace(myo.{'small' if args.small else 'default'}_config(), "
+                f"emg_source={args.emg!r})\n"
+                f"t = time.perf_counter(); ds = myo_cache.dataset(cfg, jax.random.PRNGKey(0), cache_dir={cache!r}, "
+                "log=print)\n"
                 "ds.tasks.signals.block_until_ready(); print(t - t0, time.perf_counter() - t)")
         out = subprocess.run([sys.executable, "-c", load], capture_output=True, text=True, check=True).stdout
         assert "loaded from the cache" in out, out
