@@ -63,6 +63,9 @@ class PersonalizeConfig:
     pooled_lr: float = 1e-3  # Adam learning rate of the pooled (standalone) model
     scratch_steps: int = 10  # Adam steps of the from-scratch baseline on the new task's support shots
     scratch_lr: float = 1e-3  # its learning rate
+    emg: Literal["torque", "musculo"] = "torque"
+    """synthetic data: where the simulated EMG comes from — torque: the joint torques split over 9 muscles by fixed
+    moment arms; musculo: the excitations that make each user's MyoSuite/MoBL arm perform the movement"""
     horizon_ms: float | None = None
     """time from the window's end to the last predicted sample (synthetic data; None: the dataset's, see
     docs/s1_personalisation.md)"""
@@ -79,6 +82,8 @@ class PersonalizeConfig:
         if DECODER_ALIASES.get(self.decoder, self.decoder) not in DECODERS:
             raise ValueError(f"unknown --decoder {self.decoder!r}; choose from {', '.join(DECODERS)} "
                              f"(or the aliases {', '.join(DECODER_ALIASES)})")
+        if self.data == "ninapro" and self.emg != "torque":
+            raise ValueError("--emg chooses how simulated EMG is made; it does not apply to --data ninapro")
         if self.data != "ninapro" and (self.data_dir or self.test_subjects or not self.calibration):
             raise ValueError("--data-dir, --test-subjects and --no-calibration apply to --data ninapro")
         if self.seeds < 1:
@@ -99,6 +104,7 @@ def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_
     comes from `tasks.myo_cache` when this code simulated it before (`log` hears which)."""
     if cfg.data == "synthetic":
         mcfg = myo.small_config() if cfg.small_data else myo.study_config() if cfg.full else myo.default_config()
+        mcfg = dataclasses.replace(mcfg, emg_source=cfg.emg)
         ds = myo_cache.dataset(mcfg, key, progress=progress, log=log)
         split = myo.scenario_split(ds, scenario, seed=0)
         ts = ds.tasks
@@ -107,7 +113,8 @@ def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_
             ts = ts.replace(horizon=horizon, target_stride=stride)
         return ts, split, {"kinematic_channels": list(myo.ENCODER_CHANNELS),
                            "horizon_ms": ts.horizon / myo.S.EMG_HZ * 1e3,
-                           "source": "simulated exo3, 8 users × 14 movements × 5 repetitions",
+                           "source": "simulated exo3, 8 users × 14 movements × 5 repetitions"
+                           + (", EMG from MyoSuite/MoBL arms" if cfg.emg == "musculo" else ""),
                                  "scenario": scenario, "targets": "3 joint angles (rad)",
                                  "targets_in_rad": True, "sample_hz": 1925.125,
                                  "stride_samples": 30}

@@ -82,3 +82,5 @@ def test_bad_test_subjects_and_empty_folders_are_clear_errors(folder, tmp_path, 
     assert "no NinaPro DB1 files" in capsys.readouterr().err
     assert cli.main(["personalize", "--test-subjects", "1,2", "--out", str(tmp_path / "o")]) == 2
     assert "apply to --data ninapro" in capsys.readouterr().err
+    assert cli.main(["personalize", "--data", "ninapro", "--emg", "musculo", "--out", str(tmp_path / "o")]) == 2
+    assert "does not apply to --data ninapro" in capsys.readouterr().err
