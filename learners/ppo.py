@@ -64,8 +64,9 @@ class PPOConfig:
     critic_hidden: tuple[int, ...] = (64, 64)
     activation: str = "tanh"
     weight_init: str = "lecun_uniform"  # or "orthogonal" (purejaxrl, 0.01-scaled policy output)
-    distribution: str = "tanh_normal"  # or "normal" (state-independent log-std, action clipped)
-    init_log_std: float = 0.0  # "normal" only
+    distribution: str = "tanh_normal"  # or "normal" (state-independent log-std, action clipped), "tanh_mean" (same,
+    # mean = tanh of the output layer)
+    init_log_std: float = 0.0  # "normal" and "tanh_mean" only
     unroll_length: int | None = None  # GAE segments of this many steps (must divide num_steps); None: num_steps
     recompute_gae: bool = True  # GAE with the current critic in every minibatch (Brax) instead of once per rollout
     reset_every_step: bool = False  # draw fresh reset states at every step instead of once per rollout

@@ -3,6 +3,8 @@
 `make_ppo_networks` returns flax modules whose `apply(params, obs (..., O))` give
   actor:  logits (..., A) for discrete actions; for continuous ones (mean (..., A), log_std), with
           distribution "normal": a state-independent learned log_std (A,), the action clipped to [-1, 1];
+          distribution "tanh_mean": the same with a tanh output layer (mean = tanh(MLP)), rllab's
+          GaussianMLPPolicy(output_nonlinearity=tanh) as the FES study used it;
           distribution "tanh_normal" (Brax's `NormalTanhDistribution`): the torso outputs 2A numbers, loc and a
           pre-softplus scale, std = softplus(·) + 0.001 (state-dependent), the action tanh of the sample;
   critic: V(s) (...,).
@@ -23,7 +25,7 @@ import numpy as np
 
 ACTIVATIONS = {"tanh": nn.tanh, "relu": nn.relu, "elu": nn.elu, "swish": nn.swish}
 INITS = ("orthogonal", "lecun_uniform")
-DISTRIBUTIONS = ("normal", "tanh_normal")
+DISTRIBUTIONS = ("normal", "tanh_mean", "tanh_normal")
 MIN_STD = 1e-3  # Brax's NormalTanhDistribution min_std
 
 
@@ -70,7 +72,7 @@ class Actor(nn.Module):
             loc, raw_scale = jnp.split(out, 2, axis=-1)
             return loc, jnp.log(jax.nn.softplus(raw_scale) + MIN_STD)
         log_std = self.param("log_std", nn.initializers.constant(self.init_log_std), (self.action_size,))
-        return out, log_std
+        return (jnp.tanh(out) if self.distribution == "tanh_mean" else out), log_std
 
 
 class Critic(nn.Module):
