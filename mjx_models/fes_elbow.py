@@ -8,8 +8,15 @@ fatigue as a fitness state that falls while the muscle is active and recovers
 at rest, and a Gaussian torque-angle relation. Biceps torque flexes (φ falls),
 triceps torque extends (φ rises); stimulating both co-contracts. The joint's
 passive stiffness pulls towards the relaxed `rest_deg` = 120°.
-A volitional spasm is an extra joint torque (N·m) in
-`state.info["disturbance"]` (`with_disturbance`, `spasm_torque`).
+A spasm is the subject's own quick contraction (the FES study's): a volitional
+drive (2,) ≥ 0 per muscle in `state.info["voluntary"]` (`with_voluntary`,
+`voluntary_drive`) in units of the stimulated maximum (1 = full recruitment at
+400 µs; a voluntary contraction can exceed what comfortable stimulation
+recruits), added to the stimulated recruitment before the activation dynamics,
+so it lags, fatigues and follows the torque-angle curves as the stimulated
+contraction does. A scripted joint torque (N·m) in
+`state.info["disturbance"]` (`with_disturbance`, `spasm_torque`) is the other
+option.
 
 Observation (7,): angle φ (rad), φ̇ (rad/s), φ̈ (rad/s²), activations (2,),
 fitness (2, 1 = fresh). Units otherwise N·m, s.
@@ -61,6 +68,14 @@ def default_config() -> FesElbowConfig:
     return FesElbowConfig()
 
 
+def second_subject() -> FesElbowConfig:
+    """Another simulated subject: earlier biceps and later triceps recruitment, a stronger biceps, the triceps
+    strongest nearer extension, a stiffer, heavier and more damped arm, faster fatigue."""
+    return dataclasses.replace(default_config(), recruit_mid_us=(160.0, 220.0), recruit_width_us=(35.0, 50.0),
+                               max_torque_nm=(4.6, 3.5), optimal_angle_deg=(95.0, 135.0), stiffness_nm_per_rad=3.0,
+                               damping_nms=0.6, forearm_mass_kg=2.1, fatigue_tau_s=30.0)
+
+
 def recruitment(pulse_width_us, mid_us, width_us, max_us: float = 400.0):
     """Recruited fraction in [0, 1] for a pulse width (µs); 0 at 0 µs, 1 at `max_us`."""
     s = jax.nn.sigmoid((pulse_width_us - mid_us) / width_us)
@@ -73,6 +88,17 @@ def spasm_torque(t, onset_s, duration_s: float = 0.5, amplitude_nm: float = -3.0
     """A volitional contraction: a raised-cosine torque pulse (N·m) starting at `onset_s`."""
     x = (t - onset_s) / duration_s
     return jnp.where((x >= 0) & (x <= 1), amplitude_nm * 0.5 * (1 - jnp.cos(2 * jnp.pi * x)), 0.0)
+
+
+def voluntary_drive(t, onset_s, duration_s: float = 0.5, peak=(2.5, 0.5)):
+    """A quick voluntary contraction: raised-cosine drives (2,) [biceps, triceps] from `onset_s`, peaks `peak`
+    in units of the stimulated maximum.
+
+    The default is biceps-led with some triceps co-activation (the study's volitional EMG rose in both
+    muscles), so it pulls the elbow into flexion, away from an extension target."""
+    x = (t - onset_s) / duration_s
+    pulse = jnp.where((x >= 0) & (x <= 1), 0.5 * (1 - jnp.cos(2 * jnp.pi * x)), 0.0)
+    return pulse * jnp.asarray(peak, jnp.float32)
 
 
 class FesElbow(MjxRobot):
@@ -123,6 +149,7 @@ class FesElbow(MjxRobot):
             "activation": jnp.zeros(2, jnp.float32),
             "fitness": jnp.ones(2, jnp.float32),
             "disturbance": zero,
+            "voluntary": jnp.zeros(2, jnp.float32),
             "target": jnp.asarray(phi0, jnp.float32),
         }
         metrics = {"reward/tracking": zero, "abs_error_deg": zero}
@@ -133,6 +160,7 @@ class FesElbow(MjxRobot):
         c = self.config
         pw = jnp.clip(jnp.asarray(action, jnp.float32), 0.0, c.max_pulse_width_us)
         r = recruitment(pw, jnp.asarray(c.recruit_mid_us), jnp.asarray(c.recruit_width_us), c.max_pulse_width_us)
+        r = r + state.info["voluntary"]
         a_prev, f_prev = state.info["activation"], state.info["fitness"]
         a = a_prev + (1.0 - np.exp(-c.ctrl_dt / c.activation_tau_s)) * (r - a_prev)
         dfit = -a * f_prev / c.fatigue_tau_s + (1.0 - f_prev) * (1.0 - a) / c.recovery_tau_s
@@ -157,6 +185,11 @@ class FesElbow(MjxRobot):
 def with_disturbance(state: State, tau) -> State:
     """Set the volitional (spasm) torque (N·m) applied during the next step."""
     return state.replace(info={**state.info, "disturbance": jnp.asarray(tau, jnp.float32)})
+
+
+def with_voluntary(state: State, drive) -> State:
+    """Set the volitional drive (2,) ≥ 0 [biceps, triceps] (units of the stimulated maximum) for the next step."""
+    return state.replace(info={**state.info, "voluntary": jnp.asarray(drive, jnp.float32)})
 
 
 def with_target(state: State, phi_target_rad) -> State:

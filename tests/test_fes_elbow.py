@@ -77,3 +77,36 @@ def test_pulse_width_gradient_matches_finite_differences(robot):
     grad, fd = jacfwd_and_fd(loss, p0, eps=2.0)
     np.testing.assert_allclose(grad, fd, rtol=0.02)
     assert grad[0] < 0 < grad[1]
+
+
+def test_voluntary_contraction_activates_the_biceps_from_its_onset(robot):
+    def go(onset):
+        s = robot.reset(jax.random.PRNGKey(0))
+
+        def body(s, t):
+            s = robot.step(F.with_voluntary(s, F.voluntary_drive(t, onset)), jnp.array([0.0, 200.0]))
+            return s, (s.data.qpos[0], s.info["activation"])
+
+        return jax.lax.scan(body, s, jnp.arange(80) * robot.dt)[1]
+
+    (base, act0), (phi, act) = jax.jit(go)(1e9), jax.jit(go)(1.7)
+    base, phi, act0, act = (np.asarray(x) for x in (base, phi, act0, act))
+    on = 34  # 1.7 s
+    np.testing.assert_array_equal(base[:on], phi[:on])
+    assert np.all(act[:on, 0] == 0) and act[on + 2, 0] > 0.1 and act[:, 0].max() > 0.5
+    assert act[on + 4, 1] > act0[on + 4, 1], "with some triceps co-activation"
+    assert np.rad2deg(base[on + 8] - phi[on + 8]) > 5.0, "the biceps-led contraction flexes the elbow"
+    assert abs(np.rad2deg(base[-1] - phi[-1])) < 1.0, "and the arm comes back once the subject relaxes"
+
+
+def test_second_subject_differs_and_still_reaches_the_targets():
+    other = F.FesElbow(F.second_subject())
+
+    def final(robot, pw):
+        s = robot.reset(jax.random.PRNGKey(0))
+        return np.rad2deg(float(jax.lax.scan(lambda s, _: (robot.step(s, pw), None), s, None, length=40)[0]
+                                .data.qpos[0]))
+
+    one, two = robot_for("fes_elbow"), other
+    assert abs(final(one, jnp.array([0.0, 230.0])) - final(two, jnp.array([0.0, 230.0]))) > 5.0
+    assert final(two, jnp.array([0.0, 400.0])) > 162.0 and final(two, jnp.array([400.0, 0.0])) < 100.0
