@@ -2,7 +2,8 @@
 
 Evaluations: CartPole/MountainCar — greedy return over 10 episodes; FES reach — the study's Table 1
 (absolute error, settling time, smoothness; 10 repetitions per test target with a ±2° start jitter) and the
-spasm test on the MJX arm, whichever arm it was trained on; laparoscope — success rate over 10 trials in each
+spasm test on the MJX arm, whichever arm it was trained on, and the same on a second subject's arm
+(`mjx_models.fes_elbow.second_subject`); laparoscope — success rate over 10 trials in each
 of the four target regions.
 """
 
@@ -26,8 +27,9 @@ from learners.ppo import PPOConfig, legacy_config, make_inference_fn, make_train
 from learners.qppo import QPPOConfig, thesis_ppo
 from learners.qppo import legacy_config as qppo_legacy_config
 from learners.rl_eval import episode_returns
+from mjx_models.fes_elbow import FesElbow, second_subject
 from tasks.rl import make
-from tasks.rl.fes_reach import TEST_TARGETS_DEG, FesReach, rollout, table1_metrics
+from tasks.rl.fes_reach import FesReach, evaluate_study
 from tasks.rl.lap_reach import REGIONS, LapReach
 
 ENV_CHOICES = ("cartpole", "mountaincar", "fes", "lap_reach", "car_nav")
@@ -37,9 +39,11 @@ ENV_CHOICES = ("cartpole", "mountaincar", "fes", "lap_reach", "car_nav")
 DEFAULTS: dict[str, PPOConfig] = {
     "cartpole": legacy_config(num_envs=4, num_steps=128, total_timesteps=300_000),
     "mountaincar": legacy_config(num_envs=16, num_steps=128, total_timesteps=1_000_000, ent_coef=0.01),
-    # the study's 2×10 tanh Gaussian policy; one 60-step episode per environment per iteration
-    "fes": legacy_config(num_envs=64, num_steps=60, total_timesteps=1_000_000, lr=1e-3, actor_hidden=(10, 10),
-                         ent_coef=0.0, update_epochs=10, clip_value=False, init_log_std=-0.5),
+    # the study's budget and policy: 750 iterations of one 60-step episode (45,000 steps); 2×10 tanh units with a
+    # tanh output layer as the mean of a Gaussian (rllab's GaussianMLPPolicy), γ = 0.99
+    "fes": legacy_config(num_envs=1, num_steps=60, total_timesteps=45_000, lr=1e-3, actor_hidden=(10, 10),
+                         ent_coef=0.0, update_epochs=10, num_minibatches=1, clip_value=False, init_log_std=-0.5,
+                         distribution="tanh_mean"),
     "lap_reach": legacy_config(num_envs=256, num_steps=128, total_timesteps=5_000_000, lr=3e-4, ent_coef=0.0,
                                update_epochs=4, num_minibatches=8, clip_value=False, reward_scale=0.05,
                                gamma=0.99, actor_hidden=(256, 256), critic_hidden=(256, 256)),
@@ -121,21 +125,16 @@ def build_env(run: RLRun, log: Callable[[str], None]):
     real = FesReach(init_noise_deg=2.0)
     if run.fes_arm == "mjx":
         return FesReach(), real, {"training_arm": "mjx fes_elbow"}
-    from tasks.rl.fes_arm_model import fit_arm_model
+    from tasks.rl.fes_arm_model import fit_arm_model, held_out_sequences, open_loop_error
 
     log("acquiring 20 min of ramps on the MJX arm and fitting the 9-unit arm model ...")
     model, rep = fit_arm_model(jax.random.PRNGKey(run.seed + 1000))
+    pw = held_out_sequences(jax.random.PRNGKey(run.seed + 2000), 32, steps=60, dt=real.robot.dt)
+    rep["open_loop"] = {k: v for k, v in open_loop_error(model, real.robot, pw).items() if k.endswith("_mean")}
+    rep["open_loop"]["sequences"] = "32 held-out piecewise-constant stimulation sequences of 60 steps from 120°"
     log(f"arm model: {rep['n_samples']} samples, one-step validation RMSE {rep['val_rmse_deg']:.3f}° "
-        f"(φ), {rep['val_rmse_deg_s']:.2f}°/s (φ̇)")
+        f"(φ), {rep['val_rmse_deg_s']:.2f}°/s (φ̇); open-loop RMSE over 3 s {rep['open_loop']['rmse_deg_mean']:.1f}°")
     return FesReach(arm_model=model), real, {"training_arm": "learned arm model", "arm_model": rep}
-
-
-def _stats(values) -> dict:
-    """mean and SD over the finite values (None if none is), and how many were finite."""
-    v = np.asarray(values, float)
-    v = v[np.isfinite(v)]
-    return {"mean": float(v.mean()) if v.size else None, "sd": float(v.std()) if v.size else None,
-            "n_valid": int(v.size)}
 
 
 def evaluate(run: RLRun, env, policy, key) -> dict:
@@ -183,24 +182,10 @@ def evaluate(run: RLRun, env, policy, key) -> dict:
                          if np.any(reached) else None}
         out["success_rate"] = sum(v["successes"] for v in out.values()) / (10 * len(REGIONS))
         return out
-    # FES: Table 1 on the real (MJX) arm, 10 repetitions per test target, then the spasm test
-    steps, dt = 60, env.robot.dt
-    reach = jax.jit(jax.vmap(lambda k, tg: rollout(env, policy, k, tg, steps), in_axes=(0, None)))
-    table, curves = {}, {}
-    for tg in TEST_TARGETS_DEG:
-        ang, vel = (np.asarray(a) for a in reach(jax.random.split(jax.random.fold_in(key, int(tg)), 10), tg))
-        rows = [table1_metrics(a, v, tg, dt) for a, v in zip(ang, vel, strict=True)]
-        table[f"{tg:.0f}"] = {k: _stats([r[k] for r in rows]) for k in rows[0]}
-        curves[f"{tg:.0f}"] = ang[0].tolist()
-    spasm_at, check_after = 3.0, 2.0
-    n = int(round((spasm_at + check_after) / dt))
-    ang, _ = jax.jit(lambda k: rollout(env, policy, k, 140.0, n, spasm_onset_s=spasm_at))(key)
-    ang = np.asarray(ang)
-    spasm = {"target_deg": 140.0, "onset_s": spasm_at, "angle_before_deg": float(ang[int(spasm_at / dt)]),
-             "angle_2s_after_deg": float(ang[-1]), "peak_deviation_deg": float(np.max(np.abs(ang[int(spasm_at / dt):]
-                                                                                              - 140.0))),
-             "curve": ang.tolist()}
-    return {"table1": table, "curves": curves, "spasm": spasm}
+    # FES: Table 1 and the spasm test on the real (MJX) arm; the same policy on a second subject's arm
+    other = FesReach(init_noise_deg=2.0, robot=FesElbow(second_subject()))
+    second = {k: v for k, v in evaluate_study(other, policy, key).items() if k != "trajectories"}
+    return {**evaluate_study(env, policy, key), "second_subject": second}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -282,6 +267,10 @@ def _steps(x) -> str:
     return "—" if x is None else f"{x:.1f}"
 
 
+def _pm(stat: dict) -> str:
+    return "—" if stat["mean"] is None else f"{stat['mean']:.2f} ± {stat['sd']:.2f}"
+
+
 def format_summary(r: dict) -> str:
     ev = r["evaluation"]
     algo = {"ppo": "PPO", "qppo": "Q-PPO"}[r["algo"]]
@@ -298,16 +287,26 @@ def format_summary(r: dict) -> str:
                   for k, v in ev.items() if isinstance(v, dict)]
         lines.append(f"\nsuccess rate {ev['success_rate']:.0%} (the thesis: 2–3 in 10)")
     else:
-        lines += [f"trained on the {r['training_arm']}; evaluated on the MJX arm, 10 repetitions per target",
-                  "", "| target ° | abs. error ° | settling s | smoothness |", "|---|---|---|---|"]
+        lines += [f"trained on the {r['training_arm']}; evaluated on the MJX arm, 10 repetitions per target; "
+                  f"settling band ±{ev['settling_band_deg']:g}°", "",
+                  "| target ° | abs. error ° | settling s (settled) | smoothness | hold PW biceps / triceps µs |",
+                  "|---|---|---|---|---|"]
         for tg, m in ev["table1"].items():
-            st = m["settling_s"]
-            settle = "never settled" if st["mean"] is None else f"{st['mean']:.2f} ± {st['sd']:.2f}"
-            if st["mean"] is not None and st["n_valid"] < 10:
-                settle += f" ({st['n_valid']}/10 settled)"
-            lines.append(f"| {tg} | {m['abs_error_deg']['mean']:.2f} ± {m['abs_error_deg']['sd']:.2f} | {settle} | "
-                         f"{m['smoothness']['mean']:.2f} |")
+            st, n = m["settling_s"], len(ev["repetitions"][tg])
+            hold = "—" if m["hold_biceps_us"]["mean"] is None else \
+                f"{m['hold_biceps_us']['mean']:.0f} / {m['hold_triceps_us']['mean']:.0f}"
+            lines.append(f"| {tg} | {_pm(m['abs_error_deg'])} | {_pm(st)} ({st['n_valid']}/{n}) | "
+                         f"{_pm(m['smoothness'])} | {hold} |")
         s = ev["spasm"]
-        lines.append(f"\nspasm at {s['onset_s']} s while holding 140°: peak deviation {s['peak_deviation_deg']:.1f}°, "
-                     f"angle 2 s later {s['angle_2s_after_deg']:.1f}°")
+        lines.append(f"\n{s['kind']} spasm at {s['onset_s']} s while reaching {s['target_deg']:g}°: peak deviation "
+                     f"{s['peak_deviation_deg']:.1f}°, angle {s['check_s']:g} s later {s['angle_2s_after_deg']:.1f}°")
+        o = ev["second_subject"]["table1"] if "second_subject" in ev else {}
+        if o:
+            lines.append("\nsecond subject (transfer), abs. error ° / settling s (settled): " + "; ".join(
+                f"{tg}: {_pm(m['abs_error_deg'])} / {_pm(m['settling_s'])} ({m['settling_s']['n_valid']})"
+                for tg, m in o.items()))
+        if "open_loop" in r.get("arm_model", {}):
+            ol = r["arm_model"]["open_loop"]
+            lines.append(f"\narm model open loop over 3 s against the MJX arm: RMSE {ol['rmse_deg_mean']:.1f}°, final "
+                         f"{ol['final_deg_mean']:.1f}°, max {ol['max_deg_mean']:.1f}° (means over {ol['sequences']})")
     return "\n".join(lines)

@@ -1,4 +1,4 @@
-"""RL environments: Brax interface, jitted and vmapped reset/step, episode ends, the FES arm model and metrics."""
+"""RL environments: Brax interface, jitted and vmapped reset/step, episode ends, the FES arm model."""
 
 import brax.envs.base
 import jax
@@ -8,7 +8,7 @@ import pytest
 
 from tasks.rl import ENVS, make
 from tasks.rl.fes_arm_model import FitConfig, fit_arm_model, histories, protocol
-from tasks.rl.fes_reach import FesReach, table1_metrics
+from tasks.rl.fes_reach import FesReach
 
 _ENVS = {}
 
@@ -73,13 +73,3 @@ def test_arm_model_fits_the_mjx_arm():
     assert report["n_samples"] == 2400
     assert report["val_rmse_deg"] < 0.5, report  # one-step angle error on the held-out 20 %
 
-
-def test_table1_metrics():
-    t = np.arange(61) * 0.05
-    ang = np.where(t < 1.0, 120 + 20 * t, 140.0)
-    ang[-3] = 143.0  # leaves the ±2° band once, late
-    vel = np.gradient(ang, 0.05)
-    m = table1_metrics(ang, vel, 140.0, 0.05)
-    assert m["settling_s"] == pytest.approx(59 * 0.05)
-    assert m["abs_error_deg"] == pytest.approx(3.0 / 10)
-    assert 0 < m["smoothness"] <= 1

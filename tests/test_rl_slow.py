@@ -16,7 +16,7 @@ from tasks.rl.fes_arm_model import FitConfig, fit_arm_model
 
 pytestmark = pytest.mark.slow
 
-BUDGET = {"mountaincar": 1_000_000, "fes_reach": 300_000, "fes_reach_model": 300_000, "lap_reach": 2_000_000,
+BUDGET = {"mountaincar": 1_000_000, "fes_reach": 45_000, "fes_reach_model": 45_000, "lap_reach": 2_000_000,
           "car_nav": 2_000_000, "cartpole": 100_000}
 CONFIG = {"mountaincar": "mountaincar", "fes_reach": "fes", "fes_reach_model": "fes", "lap_reach": "lap_reach",
           "car_nav": "car_nav", "cartpole": "cartpole"}

@@ -4,7 +4,9 @@ Protocol (the study's): pulse-width ramps 0 → peak → 0 µs on the biceps, th
 (co-contraction), 5 s of rest between ramps, repeated for `duration_s`; peaks drawn in [200, 400] µs.
 Model input (7,): φ (rad), φ̇ (rad/s), φ̈ (rad/s²), pulse widths / 400 (2,), stimulation histories h^ch (2,, s);
 output: the change of (φ, φ̇, φ̈) over one control period. h^ch accumulates the time channel ch has been on
-(pulse width > `ON_US`) and returns to 0 when it is off.
+(pulse width > `ON_US`) and returns to 0 when it is off. `open_loop_error` validates the model over whole
+open-loop rollouts (its own predictions fed back) against the MJX arm on held-out stimulation sequences
+(`held_out_sequences`).
 """
 
 from __future__ import annotations
@@ -129,3 +131,53 @@ def fit_arm_model(key: jax.Array, config: FitConfig = FitConfig(), robot: FesElb
     report = {"n_samples": int(x.shape[0]), "train_rmse_deg": float(tr[0]), "val_rmse_deg": float(va[0]),
               "train_rmse_deg_s": float(tr[1]), "val_rmse_deg_s": float(va[1])}
     return model, report
+
+
+def held_out_sequences(key: jax.Array, n: int, steps: int = 60, dt: float = 0.05, min_hold_s: float = 0.25,
+                       max_hold_s: float = 1.0, max_us: float = 400.0) -> np.ndarray:
+    """n stimulation sequences (n, steps, 2) µs unlike the ramp protocol: per channel, pulse widths held
+    piecewise constant at levels uniform in [0, max_us] for uniform [min_hold_s, max_hold_s] each, as a
+    controller's bang-and-hold commands are; a quarter of the levels are 0 (channel off)."""
+    k_len, k_lvl, k_off = jax.random.split(key, 3)
+    n_seg = int(np.ceil(steps * dt / min_hold_s)) + 1
+    lengths = np.asarray(jax.random.randint(k_len, (n, 2, n_seg), int(round(min_hold_s / dt)),
+                                            int(round(max_hold_s / dt)) + 1))
+    levels = np.asarray(jax.random.uniform(k_lvl, (n, 2, n_seg), maxval=max_us))
+    levels = np.where(np.asarray(jax.random.uniform(k_off, (n, 2, n_seg))) < 0.25, 0.0, levels)
+    seg = np.stack([np.stack([np.repeat(levels[i, c], lengths[i, c])[:steps] for c in range(2)], -1)
+                    for i in range(n)])
+    return seg.astype(np.float32)
+
+
+def model_rollout(model: ArmModel, kin0: jax.Array, pw: jax.Array, dt: float,
+                  limits: jax.Array | None = None) -> jax.Array:
+    """Open-loop rollout of the learned model from kin0 (3,) under pw (T, 2) µs: kin (T + 1, 3), each step fed
+    the model's own previous prediction; angles clipped to `limits` (2,) rad (and φ̇, φ̈ zeroed there) as
+    `FesReach` does."""
+
+    def step(c, p):
+        kin, h = c
+        nxt = model.step(kin, p, h)
+        if limits is not None:
+            phi = jnp.clip(nxt[0], limits[0], limits[1])
+            nxt = jnp.where(phi == nxt[0], nxt, jnp.stack([phi, 0.0, 0.0]))
+        return (nxt, next_history(h, p, dt)), nxt
+
+    _, kin = jax.lax.scan(step, (kin0, jnp.zeros(2)), pw)
+    return jnp.concatenate([kin0[None], kin])
+
+
+def open_loop_error(model: ArmModel, robot: FesElbow, pw: jax.Array) -> dict:
+    """The learned model against the MJX arm over whole open-loop rollouts from rest (`robot`'s relaxed angle,
+    fresh muscles) under pw (n, T, 2) µs.
+
+    Returns rmse_deg (n,): RMS angle error over each rollout; final_deg (n,): |error| at its end; max_deg (n,);
+    and their means (rmse_deg_mean, final_deg_mean, max_deg_mean), all in degrees.
+    """
+    pw = jnp.asarray(pw, jnp.float32)
+    true = jax.jit(jax.vmap(lambda p: acquire(robot, p)))(pw)  # (n, T + 1, 3)
+    limits = jnp.asarray(robot.mj_model.jnt_range[0], jnp.float32)
+    pred = jax.jit(jax.vmap(lambda k, p: model_rollout(model, k, p, robot.dt, limits)))(true[:, 0], pw)
+    e = np.degrees(np.abs(np.asarray(pred[..., 0] - true[..., 0])))
+    out = {"rmse_deg": np.sqrt((e**2).mean(1)), "final_deg": e[:, -1], "max_deg": e.max(1)}
+    return {**{k: v.tolist() for k, v in out.items()}, **{f"{k}_mean": float(v.mean()) for k, v in out.items()}}
