@@ -48,10 +48,16 @@ from tasks import signals as S
 
 TASK_GOALS_DEG = {"track": (50.0, 20.0, 70.0), "lift": (75.0, 0.0, 85.0)}  # lift: the hand 15–26 cm above
 # the shoulder at the goal for the 8 simulated users (least for the sitting ones, whose trunk leans back 10°)
-ORACLE_LEAD_S = 0.052  # how far ahead the decoder predicts (its last output step)
+ORACLE_LEAD_S = 0.052  # how far ahead the oracle reference is (the study's horizon)
 METRICS = (("rms_emg_mv", "RMS EMG (mV)"), ("rms_human_torque_nm", "RMS human torque (N·m)"),
            ("rms_exo_torque_nm", "RMS exoskeleton torque (N·m)"), ("trajectory_mse_deg2", "trajectory MSE (deg²)"),
-           ("decoder_rmse_deg", "decoder error (deg RMSE)"))
+           ("decoder_rmse_deg", "decoder reference − current angle (deg RMS)"),
+           ("pred_decoder_deg", "prediction error: decoder (deg RMSE)"),
+           ("pred_hold_deg", "prediction error: hold the last reading (deg RMSE)"),
+           ("pred_velocity_deg", "prediction error: constant velocity (deg RMSE)"),
+           ("pred_acceleration_deg", "prediction error: constant acceleration (deg RMSE)"))
+PREDICTORS = ("decoder", "hold", "velocity", "acceleration")
+FIT_TICKS = (3, 5, 8, 12)  # candidate fit lengths of the extrapolations, in loop ticks
 
 
 SIM_AUX = {"aux_width": 9, "aux_gyro": tuple(range(9))}  # the simulated rig's AUX port: 9 gyroscope channels
@@ -255,11 +261,11 @@ def meta_model(job: OnlineJob, out: pathlib.Path, progress: Progress | None = No
 
 def support_set(windows: list, ticks: list, m: int, horizon: int, stride: int):
     """(x (m, W, 21), y (m, T, 3) rad): m recorded windows spread evenly over the support repetition, each
-    with the joint angles the encoders read over the next `horizon` EMG samples (every `stride`-th), as the
-    offline task set pairs them."""
+    with the joint angles the encoders read stride, 2·stride, …, horizon EMG samples after it, as the offline
+    task set pairs them (`tasks.signals.gather_windows`)."""
     t_tick = np.array([r["t"] for r in ticks])
     q_tick = np.deg2rad(np.array([r["q"] for r in ticks]))
-    offsets = np.arange(0, horizon, stride) / S.EMG_HZ
+    offsets = np.arange(1, horizon // stride + 1) * stride / S.EMG_HZ
     usable = [(t, x) for t, x in windows if t + offsets[-1] <= t_tick[-1]]
     if len(usable) < m:
         raise ValueError(f"the support repetition gave {len(usable)} decoder windows, fewer than "
@@ -338,7 +344,8 @@ def run(job: OnlineJob, out: pathlib.Path, progress: Progress | None = None, *, 
             rig.kill()
         for c in links:
             c.close()
-    summary = _evaluate(job, robot, ctrl_model, record, t0, reps, ticks, plan, adapt_info, adapt_at)
+    lead_s = ORACLE_LEAD_S if job.oracle else mm["horizon"] / S.EMG_HZ  # the decoder's last output step
+    summary = _evaluate(job, robot, ctrl_model, record, t0, reps, ticks, plan, adapt_info, adapt_at, lead_s)
     summary["stopped"] = stopped
     summary["user"] = {"index": mm["user_id"], **{k: user[k] for k in ("height_cm", "mass_kg", "posture")}}
     summary["meta_epochs"], summary["small_data"] = job.meta_epochs, job.small_data
@@ -423,12 +430,50 @@ def _session(job, loop, decoder, adapt, plan, reps, adapt_at, end, t0, mm, cues=
     return ticks, info, stopped
 
 
-def _evaluate(job, robot, model, rec, t0, reps, ticks, plan, adapt_info, adapt_at) -> dict:
+def prediction_errors(t: np.ndarray, q: np.ndarray, q_ref: np.ndarray, lead_s: float, rate_hz: float,
+                      tune: np.ndarray) -> tuple[dict, dict]:
+    """Squared error (n, 3) deg² of every predictor of the angle `lead_s` ahead at each tick, NaN where that
+    future is not in the record: the decoder's reference q_ref (n, 3) and the trivial predictors from the
+    encoder readings q (n, 3) deg at tick times t (n,) s — hold the last reading, and constant-velocity and
+    constant-acceleration extrapolation (`learners.kinematic_baselines.weights`, ticks taken as 1/rate_hz
+    apart) through the last `fit` ticks, the fit of FIT_TICKS with the least error on the ticks `tune` (n,)
+    bool. Returns (errors per predictor, the chosen fits)."""
+    from learners import kinematic_baselines as KB
+
+    truth = np.stack([np.interp(t + lead_s, t, q[:, j], right=np.nan) for j in range(3)], 1)
+    truth[t + lead_s > t[-1]] = np.nan
+    step = lead_s * rate_hz
+
+    def extrapolate(kind, fit):
+        w = KB.weights(kind, [step], fit)[0]
+        out = np.full_like(q, np.nan)
+        if len(q) >= fit:
+            win = np.lib.stride_tricks.sliding_window_view(q, fit, axis=0)  # (n - fit + 1, 3, fit)
+            out[fit - 1:] = win @ w
+        return out
+
+    errs, fits = {"decoder": (q_ref - truth) ** 2, "hold": (q - truth) ** 2}, {}
+    for kind in ("velocity", "acceleration"):
+        cands = {f: (extrapolate(kind, f) - truth) ** 2 for f in FIT_TICKS if f > {"velocity": 1}.get(kind, 2)}
+        fits[kind] = min(cands, key=lambda f: np.nanmean(cands[f][tune]) if np.isfinite(cands[f][tune]).any()
+                         else np.inf)
+        errs[kind] = cands[fits[kind]]
+    return errs, fits
+
+
+def _evaluate(job, robot, model, rec, t0, reps, ticks, plan, adapt_info, adapt_at, lead_s) -> dict:
     """Per-repetition metrics from what the host saw (encoders, commands, the EMG stream); the wearer's own
-    torque from the simulated rig's record (`rec`; None on a real rig: NaN)."""
+    torque from the simulated rig's record (`rec`; None on a real rig: NaN). Every predictor of the angle
+    `lead_s` ahead (the decoder's last output step) is scored on the same ticks (`prediction_errors`; the
+    extrapolations' fits chosen on the before phase)."""
     t_tick = np.array([r["t"] for r in ticks]) - t0
     q_enc = np.array([r["q"] for r in ticks])
     q_ref = np.array([r["q_ref"] for r in ticks])
+    before = np.zeros(len(ticks), bool)
+    for r in reps:
+        if r.phase == "before":
+            before |= (t_tick >= r.t0) & (t_tick < r.t1)
+    errs, fits = prediction_errors(t_tick, q_enc, q_ref, lead_s, job.rate_hz, before & np.isfinite(q_enc).all(1))
     exo_torque = np.array([r["cmd"] for r in ticks]) * np.asarray(robot.config.torque_per_psi)
     emg_n = np.array([r.get("emg_n", 0) for r in ticks])
     emg_ms = np.array([r.get("emg_ms", 0.0) for r in ticks])
@@ -458,6 +503,8 @@ def _evaluate(job, robot, model, rec, t0, reps, ticks, plan, adapt_info, adapt_a
             "rms_exo_torque_nm": float(np.sqrt(np.mean(exo_torque[m] ** 2))),
             "trajectory_mse_deg2": float(np.mean((q_enc[m] - q_plan) ** 2)),
             "decoder_rmse_deg": float(np.sqrt(np.mean((q_ref[m] - q_enc[m]) ** 2))),
+            **{f"pred_{k}_deg": float(np.sqrt(np.nanmean(e[m]))) if np.isfinite(e[m]).any() else float("nan")
+               for k, e in errs.items()},
             "safety_ticks": int(safety_ticks[m].sum()),
         }
         if r.task == "track":
@@ -485,6 +532,7 @@ def _evaluate(job, robot, model, rec, t0, reps, ticks, plan, adapt_info, adapt_a
                        "swapped_before_after_phase": swapped is not None and swapped < adapt_at + job.adapt_rest_s,
                        "loop_max_tick_ms": float(1e3 * dt[during].max()) if during.any() else None,
                        "loop_decoder_late_ticks": int(late[during].sum())},
+        "prediction": {"lead_s": lead_s, "fit_ticks": fits},
         "ticks": len(ticks), "tick_period_ms": {"mean": float(1e3 * dt.mean()), "sd": float(1e3 * dt.std()),
                                                 "max": float(1e3 * dt.max())},
         "decoder_versions": sorted({r.get("decoder") for r in ticks} - {None}),

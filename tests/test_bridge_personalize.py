@@ -101,11 +101,32 @@ def test_support_set_pairs_each_window_with_the_angles_read_after_it():
     j = x[:, 0, 0].astype(int)
     assert j[0] == 0 and np.all(np.diff(j) > 0)  # spread over the repetition, in order
     t_win = 10.0 + 0.016 * j
-    expect = np.deg2rad(200.0 * (t_win[:, None] - 10.0 + np.arange(0, 100, 20)[None] / S.EMG_HZ))
+    # the angles stride, 2·stride, …, horizon samples after the window, as offline (tasks.signals.gather_windows)
+    expect = np.deg2rad(200.0 * (t_win[:, None] - 10.0 + np.arange(20, 101, 20)[None] / S.EMG_HZ))
     np.testing.assert_allclose(y[..., 1], expect, atol=1e-5)
     np.testing.assert_allclose(y[..., 2], np.deg2rad(30.0), atol=1e-6)
     with pytest.raises(ValueError, match="fewer than support_windows=500"):
         BP.support_set(windows, ticks, 500, 100, 20)
+
+
+def test_online_predictors_are_scored_on_the_same_ticks():
+    """`prediction_errors`: on a parabola every predictor's error is known — constant acceleration is exact,
+    constant velocity misses by the curvature, holding by the whole change; a decoder that outputs the future
+    angle scores 0; the last lead_s of the record (no future there) is NaN for all."""
+    rate, lead = 100.0, 0.08
+    t = np.arange(300) / rate
+    q = np.stack([50.0 * t**2, 20.0 * t, np.full_like(t, 30.0)], 1)  # deg
+    future = np.stack([50.0 * (t + lead) ** 2, 20.0 * (t + lead), np.full_like(t, 30.0)], 1)
+    errs, fits = BP.prediction_errors(t, q, future, lead, rate, np.arange(300) < 150)
+    ok = t + lead <= t[-1]
+    assert all(np.isnan(e[~ok]).all() for e in errs.values())
+    np.testing.assert_allclose(errs["decoder"][ok], 0.0, atol=1e-6)
+    np.testing.assert_allclose(errs["acceleration"][ok & (t > 0.2)], 0.0, atol=1e-4)
+    hold = errs["hold"][ok & (t > 0.2)]
+    np.testing.assert_allclose(hold[:, 1], (20.0 * lead) ** 2, rtol=1e-4)
+    vel = errs["velocity"][ok & (t > 0.2)][:, 0]
+    assert 0 < vel.min() and vel.max() < hold[:, 0].min()  # a line misses the curvature, less than holding
+    assert fits["velocity"] == min(BP.FIT_TICKS)  # the shortest line is the least wrong on a parabola
 
 
 class _FailingLoop:
