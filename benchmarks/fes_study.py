@@ -57,7 +57,10 @@ def per_seed(rs: list[dict], part: str | None = None) -> dict:
 
 
 def _pm(x: dict, fmt: str = ".2f") -> str:
-    return "—" if x["mean"] is None else f"{x['mean']:{fmt}} ± {x['sd']:{fmt}}"
+    """mean ± SD over seeds; a value from one seed alone is marked so."""
+    if x["mean"] is None:
+        return "—"
+    return f"{x['mean']:{fmt}} (1 seed)" if x["seeds"] == 1 else f"{x['mean']:{fmt}} ± {x['sd']:{fmt}}"
 
 
 def table(agg: dict) -> list[str]:

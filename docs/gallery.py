@@ -35,6 +35,16 @@ GALLERY = [
              "curves_adam10.png": "MAML with a 10-step Adam inner loop on NinaPro DB1: learning curves over 3 "
                                   "seeds"}),
     ]),
+    ("S3 · FES-driven elbow extension", "s3_fes.md", [
+        (f"rl_fes_study/{arm}/seed{seed}", f"python benchmarks/fes_study.py --out results/rl_fes_study --seeds 3 "
+         f"(exolab rl --env fes --fes-arm {arm} --seed {seed})", {
+             "fes_reach.png": f"PPO at the FES study's budget trained on the {label}, seed {seed}, on the MJX arm: "
+                              "the 10 repetitions per target with settling times starred over the first "
+                              "repetition's biceps and triceps pulse widths, and the voluntary spasm at 1.7 s "
+                              "(the study's Fig. 1 and 2)",
+             "learning_curve.png": f"PPO trained on the {label}, seed {seed}: training return against "
+                                   "environment steps (one episode per iteration)"})
+        for arm, label in (("model", "learned arm model"), ("mjx", "MJX arm")) for seed in range(3)]),
     ("S3 / S4 · reinforcement learning", "s4_laparoscope.md", [
         ("rl_lap_reach_qppo", "exolab rl --env lap_reach --algo qppo", {
             "learning_curve.png": "Q-PPO on the laparoscope reach: training return against environment steps",
