@@ -232,6 +232,7 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, progress: Progress | None = N
         final["maml, kinematics only"] = _pick(histories["maml_kinematics"][-1], "after")
     if kin is not None:
         final |= _baselines(ts, split, pools, norm, st, key, kin, mc)
+    final |= _ridge(ts, split, pools, norm, st, key, kin, prior, mc, meta["targets_in_rad"])
     maml_before = _pick(histories["maml"][-1], "before")
     before = {"maml": maml_before, "pooled+fine-tune": final["pooled (standalone)"]}
     if "maml_kinematics" in histories:
@@ -302,6 +303,20 @@ def _baselines(ts, split, pools, norm, st, key, channels, mc) -> dict:
                   windows_per_shot=mc.eval_windows_per_shot)
     return {name: _pick(r[kind], "after") | {"fit_samples": r[kind]["fit_samples"]}
             for kind, name in BASELINE_NAMES.items()}
+
+
+RIDGE_NAMES = {"pooled": "ridge on window features (pooled)", "calibration": "ridge, calibrated on the shot"}
+
+
+def _ridge(ts, split, pools, norm, st, key, kin, prior, mc, targets_in_rad) -> dict:
+    """The field's standard regressor (`learners.ridge_baseline`), pooled and per-user calibrated, on the learners'
+    query windows; its features and penalty chosen on the training tasks."""
+    from learners.ridge_baseline import make_ridge_evaluator
+
+    r = make_ridge_evaluator(ts, pools, norm, jax.random.fold_in(key, 2), kin, prior, split["train_tasks"],
+                             split["train_shots"], st, k_shot=mc.k_shot, windows_per_shot=mc.eval_windows_per_shot,
+                             targets_in_rad=targets_in_rad)()
+    return {name: _pick(r[k], "after") | {"lambda": r[k]["lambda"]} for k, name in RIDGE_NAMES.items()}
 
 
 def paired(a: dict, b: dict, name_a: str, name_b: str) -> dict:
