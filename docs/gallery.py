@@ -23,6 +23,9 @@ GALLERY = [
             "horizon.png": "joint-angle RMSE on the unseen users against the prediction horizon, for the "
                            "encoder extrapolations and the learners",
             "h80ms/prediction.png": "a held-out prediction of the personalised decoder at the 80 ms horizon"}),
+        ("personalize_musculo", "exolab personalize --emg musculo", {
+            "prediction.png": "the population whose EMG comes from each user's MyoSuite/MoBL arm: a held-out "
+                              "prediction of the personalised decoder, 80 ms ahead"}),
         ("personalize_ninapro/calibrated", "exolab personalize --data ninapro --seeds 3", {
             "curves.png": "NinaPro DB1, targets relative to the rest posture: query loss of every learner against "
                           "epochs",
