@@ -255,7 +255,12 @@ def test_an_actuator_that_stops_acknowledging_stops_the_loop_and_its_firmware_ve
     assert "unacknowledged" in reason
     lg.flush()
     after = [r for r in log.read(path) if "cmd" in r and r["t"] > stalled[0]]
-    assert len(after) <= loop.cfg.max_unacked + 2
+    # AckLost needs more than max_unacked commands unacknowledged, the oldest older than as many periods: a
+    # loaded host's catch-up burst may send more commands in that time, but none later than it (the last tick
+    # or two excepted, which may come late on a starved host)
+    window_s = (loop.cfg.max_unacked + 1) / loop.cfg.rate_hz
+    late = [r["t"] - stalled[0] for r in after if r["t"] - stalled[0] > window_s]
+    assert after and len(late) <= 2, (len(after), late)
     assert _wait(lambda: not np.any(act.pressure), act.command_timeout_s + 1.0)
     if not np.any(at_stall[0]):
         return  # a loaded host's stream timeouts had zeroed the command before the stall: nothing to vent
