@@ -26,7 +26,8 @@ def run_dir(tmp_path_factory):
 def test_writes_results_plots_checkpoints_and_export(run_dir):
     r = json.loads((run_dir / "results.json").read_text())
     assert set(r["final"]) == {"maml", "pooled (standalone)", "pooled+fine-tune", "scratch", "maml, kinematics only",
-                               "hold last encoder reading", "constant velocity", "constant acceleration"}
+                               "hold last encoder reading", "constant velocity", "constant acceleration",
+                               "ridge on window features (pooled)", "ridge, calibrated on the shot"}
     for v in r["final"].values():
         assert len(v["mse"]) == 2 and np.all(np.isfinite(v["mse"])) and np.all(np.asarray(v["rmse_deg"]) > 0)
         assert np.shape(v["per_task"]) == (2, 14)
