@@ -206,10 +206,10 @@ def test_convolutional_decoders_take_the_backend_default_conv(monkeypatch):
         make_decoder("cnn_bilstm", T, D).with_conv("fft")
 
 
-def test_pooled_training_uses_nn_conv_for_one_weight_set_and_the_backend_default_for_several(monkeypatch):
+def test_pooled_training_uses_the_backend_default_conv(monkeypatch):
     from learners.networks import decoders
 
-    assert decoders.pooled_conv(1) == "xla" and decoders.pooled_conv(2) == decoders.pooled_conv(5) == "patches"
+    assert decoders.pooled_conv(1) == decoders.pooled_conv(2) == decoders.pooled_conv(5) == "patches"
     monkeypatch.setattr(decoders.jax, "default_backend", lambda: "gpu")
     assert decoders.pooled_conv(1) == decoders.pooled_conv(5) == "xla"
 

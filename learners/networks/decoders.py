@@ -327,14 +327,11 @@ def default_conv() -> str:
 
 
 def pooled_conv(weight_sets: int) -> str:
-    """`conv` for conventional (pooled) training of `weight_sets` parameter sets vmapped together (seeds).
-
-    One set: nn.Conv ("xla"), one set of weights over the whole batch. Several: each has its own weights, which
-    makes XLA's convolutions grouped ones, and the backend's `default_conv()` applies. On the 2-core CPU
-    (`benchmarks/scenario_memory.py --seeds 1|2|5`, docs/benchmarks.md) nn.Conv was faster for 1 seed, the patch product
-    for 2 and 5.
-    """
-    return "xla" if weight_sets == 1 else default_conv()
+    """`conv` for conventional (pooled) training of `weight_sets` parameter sets vmapped together (seeds): the
+    backend's `default_conv()`. On the 2-core CPU the patch product trains the pooled attention CNN-LSTM of
+    `exolab personalize --small-data` (1 seed) 10× faster than nn.Conv (8 epochs: 6.8 s against 68 s)."""
+    del weight_sets
+    return default_conv()
 
 
 def default_unroll() -> int:
