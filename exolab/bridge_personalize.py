@@ -441,7 +441,6 @@ def prediction_errors(t: np.ndarray, q: np.ndarray, q_ref: np.ndarray, lead_s: f
     from learners import kinematic_baselines as KB
 
     truth = np.stack([np.interp(t + lead_s, t, q[:, j], right=np.nan) for j in range(3)], 1)
-    truth[t + lead_s > t[-1]] = np.nan
     step = lead_s * rate_hz
 
     def extrapolate(kind, fit):
@@ -454,7 +453,7 @@ def prediction_errors(t: np.ndarray, q: np.ndarray, q_ref: np.ndarray, lead_s: f
 
     errs, fits = {"decoder": (q_ref - truth) ** 2, "hold": (q - truth) ** 2}, {}
     for kind in ("velocity", "acceleration"):
-        cands = {f: (extrapolate(kind, f) - truth) ** 2 for f in FIT_TICKS if f > {"velocity": 1}.get(kind, 2)}
+        cands = {f: (extrapolate(kind, f) - truth) ** 2 for f in FIT_TICKS}
         fits[kind] = min(cands, key=lambda f: np.nanmean(cands[f][tune]) if np.isfinite(cands[f][tune]).any()
                          else np.inf)
         errs[kind] = cands[fits[kind]]

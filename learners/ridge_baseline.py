@@ -96,7 +96,7 @@ def make_ridge_evaluator(ts, pools, norm, key, kin, prior, train_tasks, train_sh
         pred = _apply(Wt, ep.query_x, prior_w, kin, sig, tgt)
         return _scores(pred, ep.query_y, tgt)[0].mean()
 
-    def calib_loss(ep, lam, sig, tgt):
+    def calibrated_predict(ep, lam, sig, tgt):
         def one(sx, sy, qx, qy):
             Wt = fit(features(sx, sig), residual(sx, sy, prior_w, kin, tgt), lam)
             return _apply(Wt, qx, prior_w, kin, sig, tgt)
@@ -106,7 +106,7 @@ def make_ridge_evaluator(ts, pools, norm, key, kin, prior, train_tasks, train_sh
     @jax.jit
     def calib_val(ts, tasks, key, lam):
         ep = ts.sample_episode(key, tasks, tasks.shape[0], k_shot, windows_per_shot, jnp.asarray(train_shots))
-        return _scores(calib_loss(ep, lam, sig, tgt), ep.query_y, tgt)[0].mean()
+        return _scores(calibrated_predict(ep, lam, sig, tgt), ep.query_y, tgt)[0].mean()
 
     k1, k2, k3 = jax.random.split(tune_key, 3)
     a, b = jnp.asarray(train_tasks[:half]), jnp.asarray(train_tasks[half:])
@@ -117,7 +117,7 @@ def make_ridge_evaluator(ts, pools, norm, key, kin, prior, train_tasks, train_sh
     def one_seed(test_tasks, test_shots, norm, ts):
         ep = ts.sample_episode(key, test_tasks, test_tasks.shape[0], k_shot, windows_per_shot, test_shots)
         pooled = _apply(W_pooled, ep.query_x, prior_w, kin, sig, tgt)
-        calib = calib_loss(ep, calib_lam, norm[0], norm[1])
+        calib = calibrated_predict(ep, calib_lam, norm[0], norm[1])
         return _score(pooled, ep.query_y, norm[1], targets_in_rad), _score(calib, ep.query_y, norm[1],
                                                                             targets_in_rad)
 

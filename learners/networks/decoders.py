@@ -328,8 +328,8 @@ def default_conv() -> str:
 
 def pooled_conv(weight_sets: int) -> str:
     """`conv` for conventional (pooled) training of `weight_sets` parameter sets vmapped together (seeds): the
-    backend's `default_conv()`. On the 2-core CPU the patch product trains the pooled attention CNN-LSTM of
-    `exolab personalize --small-data` (1 seed) 10× faster than nn.Conv (8 epochs: 6.8 s against 68 s)."""
+    backend's `default_conv()`. On the 2-core CPU the patch product trained the main job's pooled model (1 seed,
+    100 epochs, the training time `exolab personalize` prints) in 37 s, nn.Conv in 1123 s."""
     del weight_sets
     return default_conv()
 
