@@ -103,13 +103,14 @@ def _baselines(ts, kin, pools, norm, key, mc) -> dict:
 
 def run_scenario(ds, scenario: str, decoder: str, mc: MAMLConfig, seeds: int, key, progress=None,
                  checkpoints: pathlib.Path | None = None, description: dict | None = None,
-                 outer_decay: str = "constant", movement_split: str = "load") -> dict:
-    """MAML, the standalone model and (on the simulated data) MAML on the encoder channels only, on `scenario` with
-    `seeds` seeds, beside the encoder extrapolations; with `checkpoints` (a folder) each learner checkpoints every
-    evaluation and resumes from there (`description` identifies the run).
+                 outer_decay: str = "constant", movement_split: str = "load", kinematics_only: bool = True) -> dict:
+    """MAML, the standalone model and (on the simulated data, with `kinematics_only`) MAML on the encoder channels
+    only, on `scenario` with `seeds` seeds, beside the encoder extrapolations; with `checkpoints` (a folder) each
+    learner checkpoints every evaluation and resumes from there (`description` identifies the run).
     progress(epoch, total, record_or_None) counts every learner's epochs: total = n_learners × mc.epochs."""
     ts, pools, norm, keys, params0, learners = scenario_setup(ds, scenario, decoder, mc, seeds, key,
-                                                              outer_decay=outer_decay, movement_split=movement_split)
+                                                              outer_decay=outer_decay, movement_split=movement_split,
+                                                              kinematics_only=kinematics_only)
     ev_key = jax.random.fold_in(key, 2)  # one test episode for every learner
     evs = {name: make_evaluator(learners[name], ts, pools, norm, ev_key) for name in learners if name != "standalone"}
     evs["standalone"] = evs["maml"]  # the standalone model is tested with MAML's fine-tuning
@@ -264,6 +265,24 @@ def write_outputs(out: pathlib.Path, results: dict, seeds: int) -> None:
     plt.close(fig)
 
 
+JOB_MAML_FIELDS = ("epochs", "eval_every", "windows_per_shot")  # MAMLConfig fields the job sets by its own flags
+
+
+def _maml_options() -> type:
+    """A frozen dataclass of every `MAMLConfig` field but `JOB_MAML_FIELDS`, with MAMLConfig's defaults, types and
+    help (tyro reads a field's help from the class's docstring and source, so the class is named as MAMLConfig):
+    the job's MAML flags are `exolab personalize`'s (`--inner-optimizer`, `--outer-lr`, `--outer-clip`, ...),
+    defined once, in `learners.maml.MAMLConfig`."""
+    fields = [(f.name, f.type, dataclasses.field(default=f.default)) for f in dataclasses.fields(MAMLConfig)
+              if f.name not in JOB_MAML_FIELDS]
+    cls = dataclasses.make_dataclass("MAMLConfig", fields, frozen=True)
+    cls.__module__, cls.__qualname__, cls.__doc__ = MAMLConfig.__module__, MAMLConfig.__qualname__, MAMLConfig.__doc__
+    return cls
+
+
+MAMLOptions = _maml_options()
+
+
 @dataclasses.dataclass(frozen=True)
 class ScenariosJob:
     """The four adaptation scenarios: MAML against the standalone model over seeds (the study's Fig. 5)."""
@@ -280,6 +299,8 @@ class ScenariosJob:
     """new_movements: train on the unloaded and test on the loaded movements (load), or a random 11:3 split of the 14
     movements per seed (random)"""
     small: bool = False  # the quick simulated dataset
+    kinematics_only: bool = True  # simulated data: also train MAML on the encoder channels alone (a third learner)
+    maml: MAMLOptions = MAMLOptions()  # MAML's inner loop and outer optimiser (the study's by default)
 
     def __post_init__(self):
         from learners.networks.decoders import DECODERS
@@ -288,22 +309,28 @@ class ScenariosJob:
         if DECODER_ALIASES.get(self.decoder, self.decoder) not in DECODERS or bad or self.seeds < 1:
             raise ValueError(f"need a decoder of {', '.join(DECODERS)}, scenarios of {', '.join(myo.SCENARIOS)} "
                              f"and --seeds >= 1 (got {self.decoder!r}, {bad or self.scenarios}, {self.seeds})")
+        self.maml_config()  # MAMLConfig's own checks, before any work
+
+    def maml_config(self) -> MAMLConfig:
+        """The MAMLConfig of the job's flags: its MAML options, --epochs, --eval-every and --windows."""
+        return MAMLConfig(**dataclasses.asdict(self.maml), epochs=self.epochs,
+                          eval_every=self.eval_every or max(1, self.epochs // 10), windows_per_shot=self.windows)
 
 
 def run(job: ScenariosJob, out: pathlib.Path, progress: Progress | None = None, *, log=print) -> dict:
     """`compare` with the job's settings."""
-    mc = MAMLConfig(epochs=job.epochs, eval_every=job.eval_every or max(1, job.epochs // 10),
-                    windows_per_shot=job.windows)
-    return compare(out, DECODER_ALIASES.get(job.decoder, job.decoder), mc, job.seeds, job.small, job.scenarios,
-                   log=log, progress=progress, outer_decay=job.outer_decay, movement_split=job.movement_split)
+    return compare(out, DECODER_ALIASES.get(job.decoder, job.decoder), job.maml_config(), job.seeds, job.small,
+                   job.scenarios, log=log, progress=progress, outer_decay=job.outer_decay,
+                   movement_split=job.movement_split, kinematics_only=job.kinematics_only)
 
 
 def compare(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool, scenarios=myo.SCENARIOS,
             key=None, log=print, progress: Progress | None = None, dataset=None, outer_decay: str = "constant",
-            movement_split: str = "load") -> dict:
+            movement_split: str = "load", kinematics_only: bool = True) -> dict:
     """All `scenarios` into `out`, resuming a stopped run of the same settings (see the module docstring).
     `dataset` replaces the simulated one (then `small` only names it in the run's description); `outer_decay`
-    is MAML's outer learning-rate schedule (`learners.maml.outer_adam`)."""
+    is MAML's outer learning-rate schedule (`learners.maml.outer_adam`); `kinematics_only`: also the
+    encoders-only MAML on the simulated data."""
     outer_adam(mc, outer_decay)  # a bad name fails before any work
     out.mkdir(parents=True, exist_ok=True)
     key = jax.random.PRNGKey(0) if key is None else key
@@ -313,6 +340,8 @@ def compare(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: 
         description["outer_decay"] = outer_decay
     if movement_split != "load":
         description["movement_split"] = movement_split
+    if not kinematics_only:
+        description["kinematics_only"] = False
     as_saved = json.loads(json.dumps(description))  # what a finished scenario's JSON holds: lists for tuples
     done_dir = out / "scenarios"
     results, todo = {}, []
@@ -332,11 +361,11 @@ def compare(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: 
     if todo:
         ds = dataset or myo_cache.dataset(myo.small_config() if small else myo.default_config(), key, log=log)
     for sc in todo:
-        n_learners = 3 if kinematic_channels(ds.tasks) else 2
+        n_learners = 3 if kinematics_only and kinematic_channels(ds.tasks) else 2
         bar, on_epoch = meta_progress(progress, sc, n_learners * mc.epochs)
         try:
             results[sc] = run_scenario(ds, sc, decoder, mc, seeds, key, on_epoch, out / "checkpoints", description,
-                                       outer_decay, movement_split)
+                                       outer_decay, movement_split, kinematics_only)
         finally:
             if bar:
                 bar.close()

@@ -114,3 +114,34 @@ def test_new_repetitions_tests_on_time_halves_of_the_held_out_repetition():
     np.testing.assert_array_equal(first[: L // 2], sig[7, held[0], : L // 2])
     np.testing.assert_array_equal(second[: L - L // 2], sig[7, held[0], L // 2 : L])
     np.testing.assert_array_equal(np.asarray(ts.lengths)[7, split["test_shots"]], [L // 2, L - L // 2])
+
+
+def test_the_maml_flags_reach_the_learner_and_a_non_default_variant_runs(tmp_path, monkeypatch):
+    """`exolab scenarios` takes `exolab personalize`'s MAML flags (inner optimiser, outer lr, clipping, MAML++'s
+    multi-step loss, ...): they reach the MAMLConfig that MAML trains with, and the run's description."""
+    import json
+
+    from exolab.cli import main
+
+    seen = []
+    make_maml = scenarios.make_maml
+    monkeypatch.setattr(scenarios, "make_maml", lambda mc, *a, **k: seen.append(mc) or make_maml(mc, *a, **k))
+    monkeypatch.setattr(scenarios.myo_cache, "dataset", lambda *a, **k: tiny_dataset())
+    out = tmp_path / "o"
+    argv = ["scenarios", "--scenarios", "new_users", "--decoder", "bilstm", "--seeds", "2", "--epochs", "2",
+            "--eval-every", "1", "--windows", "2", "--n-way", "4", "--eval-windows-per-shot", "2", "--small",
+            "--inner-optimizer", "adam", "--inner-steps", "3", "--inner-lr", "1e-3", "--outer-lr", "1e-3",
+            "--outer-clip", "1.0", "--multi-step-loss", "--no-kinematics-only", "--outer-decay", "cosine",
+            "--out", str(out)]
+    assert main(argv) == 0
+    want = dict(inner_optimizer="adam", inner_steps=3, inner_lr=1e-3, outer_lr=1e-3, outer_clip=1.0,
+                multi_step_loss=True, epochs=2, eval_every=1, windows_per_shot=2, n_way=4, eval_windows_per_shot=2)
+    assert len(seen) == 1, "no kinematics-only twin with --no-kinematics-only"
+    assert {k: getattr(seen[0], k) for k in want} == want
+    saved = json.loads((out / "scenarios" / "new_users.json").read_text())
+    assert {k: saved["description"]["maml"][k] for k in want} == want
+    assert saved["description"]["kinematics_only"] is False and saved["description"]["outer_decay"] == "cosine"
+    r = saved["results"]
+    assert "maml_kinematics" not in r and set(r["adaptation"]) == {"maml", "standalone"}
+    assert np.all(np.isfinite(r["maml"] + r["standalone"])) and len(r["stability"]["maml"]["per_seed"]) == 2
+    assert main(["scenarios", "--inner-optimizer", "rmsprop", "--out", str(tmp_path / "bad")]) == 2
