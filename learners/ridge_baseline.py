@@ -32,9 +32,12 @@ LAMBDAS = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0)
 RECENT = 64  # samples averaged into the second feature block (33 ms at 1925 Hz)
 
 
-def features(x, sig_stats, recent: int = RECENT):
-    """Raw windows x (..., W, C) → features (..., 2C + 1): last sample and mean of the last `recent`, z-scored."""
+def features(x, sig_stats, recent: int = RECENT, channels=None):
+    """Raw windows x (..., W, C) → features (..., 2C' + 1): last sample and mean of the last `recent`, z-scored,
+    of the C' input `channels` (None: all C)."""
     z = (x - sig_stats[0]) / sig_stats[1]
+    if channels is not None:
+        z = z[..., jnp.asarray(channels)]
     ones = jnp.ones(z.shape[:-2] + (1,), z.dtype)
     return jnp.concatenate([z[..., -1, :], z[..., -recent:, :].mean(-2), ones], -1)
 
@@ -53,10 +56,10 @@ def fit(F, R, lam: float):
     return jnp.linalg.solve(F.T @ F + pen, F.T @ R.reshape(n, -1))
 
 
-def _apply(Wt, x, prior_w, kin, sig_stats, tgt_stats):
+def _apply(Wt, x, prior_w, kin, sig_stats, tgt_stats, channels=None):
     """Raw predictions (..., T, D) of the regression Wt on raw windows x (..., W, C)."""
     T = Wt.shape[1] // tgt_stats[1].shape[-1]
-    corr = (features(x, sig_stats) @ Wt).reshape(x.shape[:-2] + (T, -1)) * tgt_stats[1]
+    corr = (features(x, sig_stats, channels=channels) @ Wt).reshape(x.shape[:-2] + (T, -1)) * tgt_stats[1]
     base = 0.0 if prior_w is None else predict(x.reshape(-1, *x.shape[-2:]), prior_w, kin).reshape(corr.shape)
     return base + corr
 
@@ -70,10 +73,13 @@ def _score(pred, y, tgt_stats, targets_in_rad):
 
 
 def make_ridge_evaluator(ts, pools, norm, key, kin, prior, train_tasks, train_shots, train_norm, *, k_shot: int,
-                         windows_per_shot: int, targets_in_rad: bool = True, tune_key=None) -> Callable:
+                         windows_per_shot: int, targets_in_rad: bool = True, tune_key=None,
+                         channels=None) -> Callable:
     """() -> {"pooled": dict, "calibration": dict}, each keyed like `make_baseline_evaluator`'s (per-seed lists)
     plus "lambda". prior: `learners.networks.decoders.make_decoder`'s (kind, fit, offsets) or () for none; kin:
-    the encoder channels it extrapolates. Fitting and the penalty's choice use `train_norm` and the training tasks
+    the encoder channels it extrapolates; channels: the input channels the features are made of (None: all; the
+    encoder channels alone make the regression's kinematics-only twin). Fitting and the penalty's choice use
+    `train_norm` and the training tasks
     only; the test tasks' support windows only for the calibration protocol."""
     prior_w = None if not prior else jnp.asarray(weights(prior[0], np.asarray(prior[2]), prior[1]))
     kin = jnp.asarray(kin if kin is not None else [], jnp.int32)
@@ -88,18 +94,18 @@ def make_ridge_evaluator(ts, pools, norm, key, kin, prior, train_tasks, train_sh
         ep = ts.sample_episode(key, tasks, tasks.shape[0], 1, 16, jnp.asarray(train_shots))
         x = jnp.concatenate([ep.support_x, ep.query_x], 1).reshape(-1, ts.window, ts.signals.shape[-1])
         y = jnp.concatenate([ep.support_y, ep.query_y], 1).reshape(-1, *ep.query_y.shape[-2:])
-        return fit(features(x, sig), residual(x, y, prior_w, kin, tgt), lam)
+        return fit(features(x, sig, channels=channels), residual(x, y, prior_w, kin, tgt), lam)
 
     @jax.jit
     def pooled_val(ts, Wt, tasks, key):
         ep = ts.sample_episode(key, tasks, tasks.shape[0], 1, 16, jnp.asarray(train_shots))
-        pred = _apply(Wt, ep.query_x, prior_w, kin, sig, tgt)
+        pred = _apply(Wt, ep.query_x, prior_w, kin, sig, tgt, channels)
         return _scores(pred, ep.query_y, tgt)[0].mean()
 
     def calibrated_predict(ep, lam, sig, tgt):
         def one(sx, sy, qx, qy):
-            Wt = fit(features(sx, sig), residual(sx, sy, prior_w, kin, tgt), lam)
-            return _apply(Wt, qx, prior_w, kin, sig, tgt)
+            Wt = fit(features(sx, sig, channels=channels), residual(sx, sy, prior_w, kin, tgt), lam)
+            return _apply(Wt, qx, prior_w, kin, sig, tgt, channels)
 
         return jax.vmap(one)(ep.support_x, ep.support_y, ep.query_x, ep.query_y)
 
@@ -116,7 +122,7 @@ def make_ridge_evaluator(ts, pools, norm, key, kin, prior, train_tasks, train_sh
 
     def one_seed(test_tasks, test_shots, norm, ts):
         ep = ts.sample_episode(key, test_tasks, test_tasks.shape[0], k_shot, windows_per_shot, test_shots)
-        pooled = _apply(W_pooled, ep.query_x, prior_w, kin, sig, tgt)
+        pooled = _apply(W_pooled, ep.query_x, prior_w, kin, sig, tgt, channels)
         calib = calibrated_predict(ep, calib_lam, norm[0], norm[1])
         return _score(pooled, ep.query_y, norm[1], targets_in_rad), _score(calib, ep.query_y, norm[1],
                                                                             targets_in_rad)

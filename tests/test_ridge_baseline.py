@@ -76,3 +76,16 @@ def test_features_and_fit():
     # the penalty shrinks the slopes but never the bias
     Wl = np.asarray(RB.fit(Fm, R, 1e6))
     assert np.abs(Wl[:4]).max() < 0.01 and abs(Wl[4, 0] - float(R.mean())) < 0.1
+
+
+def test_encoder_channels_only_twin_cannot_use_the_lead():
+    """`channels` restricts the features: on the encoders alone the regression loses the EMG's lead."""
+    ts = _tasks()
+    split, st, pools, norm = _setup(ts)
+    r = RB.make_ridge_evaluator(ts, pools, norm, jax.random.PRNGKey(3), [1, 2], (), split["train_tasks"],
+                                split["train_shots"], st, k_shot=1, windows_per_shot=16, targets_in_rad=False,
+                                channels=[1, 2])()
+    for proto in ("pooled", "calibration"):
+        assert np.min(r[proto]["test/after"]) > 0.1, (proto, r[proto])
+    F = RB.features(jnp.ones((4, 20, 3)), (jnp.zeros(3), jnp.ones(3)), channels=[1, 2])
+    assert F.shape == (4, 5)
