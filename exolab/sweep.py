@@ -222,12 +222,18 @@ def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLCo
 
 
 def baselines(ts, split, st, meta, shots, seeds: int, maml_cfg: MAMLConfig, key) -> dict:
-    """{K: {baseline name: per-seed final MSE}}: the encoder extrapolations (`learners.kinematic_baselines`) on the
-    query windows the K-shot evaluation draws (the learners' evaluation key); {} without encoder channels."""
+    """{K: {baseline name: per-seed final MSE}}: the encoder extrapolations (`learners.kinematic_baselines`) and the
+    ridge regressions (`learners.ridge_baseline`: pooled and calibrated on the K support shots, all channels and
+    encoder channels alone) on the query windows the K-shot evaluation draws (the learners' evaluation key); {}
+    without encoder channels."""
     kin = meta.get("kinematic_channels")
     if not kin:
         return {}
     norm, pools = personalize.seeded(st, seeds), personalize.seeded(split, seeds)
+    try:  # the ridge regression corrects the encoder extrapolation, as the decoders do
+        _, prior = personalize.decoder_prior("auto", ts, split, st, kin, jax.random.fold_in(key, 4))
+    except ValueError:  # encoder channels not normalised like the targets: it predicts the targets themselves
+        prior = ()
     out = {}
     for k in shots:
         try:
@@ -237,6 +243,9 @@ def baselines(ts, split, st, meta, shots, seeds: int, maml_cfg: MAMLConfig, key)
             continue
         out[str(k)] = {name: np.asarray(r[kind]["test/after"]).tolist()
                        for kind, name in personalize.BASELINE_NAMES.items()}
+        ridge = personalize._ridge(ts, split, pools, norm, st, key, kin, prior,
+                                   dataclasses.replace(maml_cfg, k_shot=k), meta["targets_in_rad"])
+        out[str(k)] |= {name: np.asarray(v["mse"]).tolist() for name, v in ridge.items()}
     return out
 
 
@@ -271,7 +280,7 @@ def write_outputs(out: pathlib.Path, records: list[dict], decoders, ways, shots,
     for d in decoders:
         for n in ways:
             md.append(f"| {SHORT.get(d, d)} | {n} | " + " | ".join(_cell(by[(d, n, k)]) for k in shots) + " |")
-    for name in personalize.BASELINE_NAMES.values() if base else ():
+    for name in dict.fromkeys(n for row in (base or {}).values() for n in row):
         cells = [f"{np.mean(base[str(k)][name]):.3f} ± {np.std(base[str(k)][name]):.3f}" if str(k) in base else "N/A"
                  for k in shots]
         md.append(f"| baseline: {name} | – | " + " | ".join(cells) + " |")

@@ -42,6 +42,8 @@ def test_sweep_writes_table_marks_impossible_configs_and_skips_done(tmp_path, mo
     assert "| baseline: constant acceleration | – |" in table  # the encoder extrapolations on the same windows
     base = json.loads((tmp_path / "baselines.json").read_text())
     assert set(base) == {"1", "2"} and len(base["1"]["constant velocity"]) == 2
+    assert len(base["2"]["ridge, calibrated on the shot, encoder channels only"]) == 2  # the field's regressor too
+    assert "| baseline: ridge on window features (pooled) | – |" in table
     csv = (tmp_path / "results.csv").read_text().splitlines()
     assert len(csv) == 4 and csv[1].startswith("bilstm,2,1,2,2,ok")
     assert (tmp_path / "heatmap.png").stat().st_size > 5000 and (tmp_path / "curves" / "bilstm_2way_1shot.png").exists()
