@@ -2,7 +2,7 @@
 
     python benchmarks/myo_dataset.py              # the study's full scale
     python benchmarks/myo_dataset.py --small      # the CI config
-    python benchmarks/myo_dataset.py --emg musculo   # EMG from each user's MyoSuite/MoBL arm (tasks/musculo.py)
+    python benchmarks/myo_dataset.py --emg torque    # EMG from joint torques (default: the MyoSuite/MoBL arms)
 
 Prints generation wall time, the TaskSet's size in memory, peak RSS, the time
 a fresh process takes to load it from `tasks.myo_cache` instead (a temporary
@@ -35,7 +35,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--small", action="store_true", help="the small config used by the tests")
     p.add_argument("--seeds", type=int, default=3, help="user splits for the personalisation gap")
-    p.add_argument("--emg", default="torque", choices=myo.EMG_SOURCES, help="MyoConfig.emg_source (default: torque)")
+    p.add_argument("--emg", default=myo.MyoConfig.emg_source, choices=myo.EMG_SOURCES,
+                   help=f"MyoConfig.emg_source (default: {myo.MyoConfig.emg_source})")
     args = p.parse_args()
     cfg = myo.small_config() if args.small else myo.default_config()
     cfg = dataclasses.replace(cfg, emg_source=args.emg)

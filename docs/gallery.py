@@ -23,9 +23,14 @@ GALLERY = [
             "horizon.png": "joint-angle RMSE on the unseen users against the prediction horizon, for the "
                            "encoder extrapolations and the learners",
             "h80ms/prediction.png": "a held-out prediction of the personalised decoder at the 80 ms horizon"}),
-        ("personalize_musculo", "exolab personalize --emg musculo", {
-            "prediction.png": "the population whose EMG comes from each user's MyoSuite/MoBL arm: a held-out "
-                              "prediction of the personalised decoder, 80 ms ahead"}),
+        ("personalize", "exolab personalize (make run)", {
+            "curves.png": "the main job: query loss of MAML, its encoders-only twin and the pooled model against "
+                          "epochs, and the final loss of constant-acceleration extrapolation and the pooled ridge",
+            "prediction.png": "the main job (EMG from each user's MyoSuite/MoBL arm): a held-out prediction of the "
+                              "personalised decoder, 80 ms ahead"}),
+        ("s1_sensitivity", "python benchmarks/s1_sensitivity.py --out results/s1_sensitivity", {
+            "sensitivity.png": "what the EMG adds to the ridge regression on the IMU and encoders, for each variant "
+                               "of the simulated physiology (delay, co-contraction, noise, envelope)"}),
         ("personalize_ninapro/calibrated", "exolab personalize --data ninapro --seeds 3", {
             "curves.png": "NinaPro DB1, targets relative to the rest posture: query loss of every learner against "
                           "epochs",

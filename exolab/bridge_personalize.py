@@ -230,7 +230,9 @@ def meta_model(job: OnlineJob, out: pathlib.Path, progress: Progress | None = No
 
     base = personalize.PersonalizeConfig()
     mc = dataclasses.replace(base.maml, epochs=job.meta_epochs, eval_every=min(base.maml.eval_every, job.meta_epochs))
-    myo_cfg = myo.small_config() if job.small_data else myo.default_config()
+    # the simulated wearer's EMG is synthesised in real time from its muscle torque (`myo_online.EmgSynth`, the
+    # torque source): meta-training sees the same population (the musculoskeletal one is too slow for a live rig)
+    myo_cfg = dataclasses.replace(myo.small_config() if job.small_data else myo.default_config(), emg_source="torque")
     key = jax.random.PRNGKey(job.seed)
     ds = myo_cache.dataset(myo_cfg, key)
     split = myo.scenario_split(ds, "new_users_new_movements", seed=0)

@@ -63,9 +63,10 @@ class PersonalizeConfig:
     pooled_lr: float = 1e-3  # Adam learning rate of the pooled (standalone) model
     scratch_steps: int = 10  # Adam steps of the from-scratch baseline on the new task's support shots
     scratch_lr: float = 1e-3  # its learning rate
-    emg: Literal["torque", "musculo"] = "torque"
-    """synthetic data: where the simulated EMG comes from — torque: the joint torques split over 9 muscles by fixed
-    moment arms; musculo: the excitations that make each user's MyoSuite/MoBL arm perform the movement"""
+    emg: Literal["torque", "musculo"] | None = None
+    """synthetic data: where the simulated EMG comes from — musculo (None: the dataset's default): the excitations
+    that make each user's MyoSuite/MoBL arm perform the movement; torque: the joint torques split over 9 muscles
+    by fixed moment arms (quicker to simulate)"""
     horizon_ms: float | None = None
     """time from the window's end to the last predicted sample (synthetic data; None: the dataset's, see
     docs/s1_personalisation.md)"""
@@ -82,7 +83,7 @@ class PersonalizeConfig:
         if DECODER_ALIASES.get(self.decoder, self.decoder) not in DECODERS:
             raise ValueError(f"unknown --decoder {self.decoder!r}; choose from {', '.join(DECODERS)} "
                              f"(or the aliases {', '.join(DECODER_ALIASES)})")
-        if self.data == "ninapro" and self.emg != "torque":
+        if self.data == "ninapro" and self.emg is not None:
             raise ValueError("--emg chooses how simulated EMG is made; it does not apply to --data ninapro")
         if self.data != "ninapro" and (self.data_dir or self.test_subjects or not self.calibration):
             raise ValueError("--data-dir, --test-subjects and --no-calibration apply to --data ninapro")
@@ -104,7 +105,7 @@ def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_
     comes from `tasks.myo_cache` when this code simulated it before (`log` hears which)."""
     if cfg.data == "synthetic":
         mcfg = myo.small_config() if cfg.small_data else myo.study_config() if cfg.full else myo.default_config()
-        mcfg = dataclasses.replace(mcfg, emg_source=cfg.emg)
+        mcfg = dataclasses.replace(mcfg, emg_source=cfg.emg or mcfg.emg_source)
         ds = myo_cache.dataset(mcfg, key, progress=progress, log=log)
         split = myo.scenario_split(ds, scenario, seed=0)
         ts = ds.tasks
@@ -114,7 +115,8 @@ def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_
         return ts, split, {"kinematic_channels": list(myo.ENCODER_CHANNELS),
                            "horizon_ms": ts.horizon / myo.S.EMG_HZ * 1e3,
                            "source": "simulated exo3, 8 users × 14 movements × 5 repetitions"
-                           + (", EMG from MyoSuite/MoBL arms" if cfg.emg == "musculo" else ""),
+                           + (", EMG from MyoSuite/MoBL arms" if mcfg.emg_source == "musculo"
+                              else ", EMG from joint torques"),
                                  "scenario": scenario, "targets": "3 joint angles (rad)",
                                  "targets_in_rad": True, "sample_hz": 1925.125,
                                  "stride_samples": 30}
@@ -244,6 +246,9 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, progress: Progress | None = N
                "stability": {n: stability(training_curve(h)) for n, h in histories.items()}}
     if "maml, kinematics only" in final:
         results["headline"] = paired(final["maml"], final["maml, kinematics only"], "maml", "maml, kinematics only")
+    if RIDGE_NAMES["pooled"] + RIDGE_NO_EMG_SUFFIX in final:  # what the EMG adds to the field's regressor
+        results["ridge_emg"] = {proto: paired(final[name], final[name + RIDGE_NO_EMG_SUFFIX], name,
+                                              name + RIDGE_NO_EMG_SUFFIX) for proto, name in RIDGE_NAMES.items()}
     _write_json(out / "results.json", results)
 
     export.save(out / "decoder", lambda w: dec.apply(adapted, (w - st[0][0]) / st[0][1]) * st[1][1] + st[1][0],
@@ -253,7 +258,7 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, progress: Progress | None = N
                           "note": "meta-parameters adapted to the first test task"})
     from exolab import personalize_plots
 
-    plots = [personalize_plots.curves(histories, out / "curves.png", meta),
+    plots = [personalize_plots.curves(histories, out / "curves.png", meta, final),
              personalize_plots.prediction(dec, adapted, maml.network(meta_params), ts, split, st, meta,
                                           out / "prediction.png")]
     summary = format_summary(results)
@@ -308,15 +313,41 @@ def _baselines(ts, split, pools, norm, st, key, channels, mc) -> dict:
 RIDGE_NAMES = {"pooled": "ridge on window features (pooled)", "calibration": "ridge, calibrated on the shot"}
 
 
+RIDGE_KIN_SUFFIX = ", encoder channels only"
+RIDGE_NO_EMG_SUFFIX = ", IMU and encoder channels (no EMG)"
+EMG_CHANNELS = tuple(range(9))  # the simulated TaskSet's first 9 channels are the EMG envelopes (tasks.myo)
+
+
+def reference_predictors(ts, split, st, key, mc: MAMLConfig, seeds: int = 1, prior: str = "auto") -> dict:
+    """The main job's rows that need no network training, on a simulated TaskSet: the encoder extrapolations and
+    the ridge regressions (all channels and encoder channels alone), scored on the learners' query windows."""
+    kin = list(myo.ENCODER_CHANNELS)
+    norm, pools = seeded(st, seeds), seeded(split, seeds)
+    _, prior_fit = decoder_prior(prior, ts, split, st, kin, jax.random.fold_in(key, 4))
+    return (_baselines(ts, split, pools, norm, st, key, kin, mc)
+            | _ridge(ts, split, pools, norm, st, key, kin, prior_fit, mc, True))
+
+
 def _ridge(ts, split, pools, norm, st, key, kin, prior, mc, targets_in_rad) -> dict:
     """The field's standard regressor (`learners.ridge_baseline`), pooled and per-user calibrated, on the learners'
-    query windows; its features and penalty chosen on the training tasks."""
+    query windows; its features and penalty chosen on the training tasks. With encoder channels, also its twin
+    on the encoder channels alone and on every channel but the EMG (what the EMG and the IMU add to the field's
+    method)."""
     from learners.ridge_baseline import make_ridge_evaluator
 
-    r = make_ridge_evaluator(ts, pools, norm, jax.random.fold_in(key, 2), kin, prior, split["train_tasks"],
-                             split["train_shots"], st, k_shot=mc.k_shot, windows_per_shot=mc.eval_windows_per_shot,
-                             targets_in_rad=targets_in_rad)()
-    return {name: _pick(r[k], "after") | {"lambda": r[k]["lambda"]} for k, name in RIDGE_NAMES.items()}
+    out = {}
+    sets = [("", None)]
+    if kin is not None:
+        no_emg = [c for c in range(ts.signals.shape[-1]) if c not in EMG_CHANNELS]
+        sets += [(RIDGE_NO_EMG_SUFFIX, no_emg)] if len(no_emg) > len(kin) else []  # the simulated data's layout
+        sets += [(RIDGE_KIN_SUFFIX, kin)]
+    for suffix, channels in sets:
+        r = make_ridge_evaluator(ts, pools, norm, jax.random.fold_in(key, 2), kin, prior, split["train_tasks"],
+                                 split["train_shots"], st, k_shot=mc.k_shot,
+                                 windows_per_shot=mc.eval_windows_per_shot, targets_in_rad=targets_in_rad,
+                                 channels=channels)()
+        out |= {name + suffix: _pick(r[k], "after") | {"lambda": r[k]["lambda"]} for k, name in RIDGE_NAMES.items()}
+    return out
 
 
 def paired(a: dict, b: dict, name_a: str, name_b: str) -> dict:
@@ -422,6 +453,10 @@ def format_summary(results: dict) -> str:
                      f"**{h['better']}** is better; {h['a']} beats {h['b']} on {h['tasks_a_better']} of "
                      f"{h['n_tasks']} test tasks, median difference {h['median_difference']:+.3g}, Wilcoxon "
                      f"signed-rank p = {h['p_value']:.3g}.")
+    for h in results.get("ridge_emg", {}).values():
+        lines.append(f"What the EMG adds to the ridge regression (all channels against the same without the EMG): "
+                     f"**{h['better']}** is better; {h['a']} beats {h['b']} on {h['tasks_a_better']} of "
+                     f"{h['n_tasks']} test tasks, Wilcoxon p = {h['p_value']:.3g}.")
     if results.get("stability"):
         lines.append("Training stable (every seed's final training query loss at most twice its minimum): "
                      + ", ".join(f"{n} {'yes' if v['stable'] else 'NO'} (final/min ≤ {max(v['ratio']):.2f})"

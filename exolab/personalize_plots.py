@@ -23,17 +23,28 @@ def _band(ax, x, v, label, color, ls="-"):
         ax.fill_between(x, m - v.std(1), m + v.std(1), color=color, alpha=0.2)
 
 
-def curves(histories: dict, path: pathlib.Path, meta: dict) -> pathlib.Path:
-    """Train and test query loss against outer epoch for MAML and the pooled baseline (mean ± SD over seeds)."""
+CURVE_BASELINES = ("constant acceleration", "ridge on window features (pooled)")
+
+
+def curves(histories: dict, path: pathlib.Path, meta: dict, final: dict | None = None) -> pathlib.Path:
+    """Train and test query loss against outer epoch for MAML, its encoders-only twin (when trained) and the pooled
+    baseline (mean ± SD over seeds); the final test loss of the trivial and ridge baselines of `final` (the job's
+    results["final"]) as horizontal lines."""
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=False)
-    for name, color in (("maml", "C0"), ("pooled", "C1")):
+    labels = {"maml": ("MAML adapted", "MAML before adaptation"), "pooled": ("pooled + fine-tune", "pooled standalone"),
+              "maml_kinematics": ("MAML, encoders only, adapted", None)}
+    for (name, (after, before)), color in zip(labels.items(), ("C0", "C1", "C2"), strict=True):
+        if name not in histories:
+            continue
         h = histories[name]
         ep = [r["epoch"] for r in h]
         _band(axes[0], ep, [r["train/query_loss"] for r in h], name, color)
-        after = "MAML adapted" if name == "maml" else "pooled + fine-tune"
-        before = "MAML before adaptation" if name == "maml" else "pooled standalone"
         _band(axes[1], ep, [r["test/after"] for r in h], after, color)
-        _band(axes[1], ep, [r["test/before"] for r in h], before, color, "--")
+        if before:
+            _band(axes[1], ep, [r["test/before"] for r in h], before, color, "--")
+    for name, color in zip(CURVE_BASELINES, ("k", "C3"), strict=True):
+        if final and name in final:
+            axes[1].axhline(float(np.mean(final[name]["mse"])), color=color, ls=":", label=name)
     axes[0].set_title("training query loss")
     axes[1].set_title(f"test tasks ({meta['scenario']})")
     for ax in axes:

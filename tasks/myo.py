@@ -13,9 +13,10 @@ delay (EMG precedes motion), and turned into raw EMG at 1925.125 Hz:
 activation-modulated band-limited noise, with fatigue (amplitude up, spectrum
 down) growing through each session, crosstalk between neighbouring
 electrodes, electrode shifts of up to 10 mm between the 4 sessions, 50 Hz
-mains interference and sensor noise. With `emg_source="musculo"` the EMG comes instead from the muscle
-excitations that make each user's MyoSuite/MoBL arm perform the movement recorded on exo3 (`tasks.musculo`:
-per-user masses, strength, activation dynamics and delay; static optimisation; the same electrode model).
+mains interference and sensor noise. That is `emg_source="torque"`. By default (`emg_source="musculo"`) the EMG
+comes instead from the muscle excitations that make each user's MyoSuite/MoBL arm perform the movement recorded on
+exo3 (`tasks.musculo`: per-user masses, strength, activation dynamics and delay; static optimisation; the same
+electrode model).
 Gyroscopes come from MJX's gyro sensors
 (±250 dps) resampled to 148.148 Hz; encoders at 500 Hz, quantised to the study's HEDM-5500
 (4096 counts per revolution).
@@ -82,6 +83,8 @@ class MyoConfig:
     assistance: float = 0.5  # fraction of the PD + gravity law the exoskeleton supplies
     max_shift_mm: float = 10.0
     emd_s: tuple[float, float] = (0.04, 0.09)  # electromechanical delay range
+    cocontraction: tuple[float, float] = (0.02, 0.12)  # range of users' resting co-contraction (musculo: half of it is
+    # every muscle's smallest activation)
     gain_spread: float = 0.7  # log-normal spread of users' muscle gains
     mains_mv: float = 0.01
     noise_mv: float = 0.01
@@ -92,9 +95,10 @@ class MyoConfig:
     horizon_ms: float = 80.0  # time from a window's last sample to its last target (exolab horizon's rule; the
     # study's T = 5 samples 20 apart is 52 ms)
     n_targets: int = 5  # targets evenly spaced over the horizon, the last at horizon_ms
-    # where the EMG comes from: "torque", the recorded joint torques split over 9 muscles by fixed moment arms;
-    # "musculo", the excitations that make each user's MyoSuite/MoBL arm perform the movement (tasks/musculo.py)
-    emg_source: str = "torque"
+    # where the EMG comes from: "musculo", the excitations that make each user's MyoSuite/MoBL arm perform the
+    # movement (tasks/musculo.py); "torque", the recorded joint torques split over 9 muscles by fixed moment arms
+    # (about a third of the generation time; the simulated online rig's wearer, whose EMG is made in real time)
+    emg_source: str = "musculo"
     so_hz: float = 100.0  # "musculo": rate of the inverse dynamics and static optimisation (interpolated between)
 
     def __post_init__(self):
@@ -181,7 +185,7 @@ def user_traits(user: dict, cfg: MyoConfig) -> dict:
         "emd": rng.uniform(*cfg.emd_s),
         "gains": np.exp(rng.normal(0.0, cfg.gain_spread, len(MUSCLES))),
         "arms": MOMENT_ARMS * np.exp(rng.normal(0.0, 0.2, MOMENT_ARMS.shape)),
-        "cocontraction": rng.uniform(0.02, 0.12),
+        "cocontraction": rng.uniform(*cfg.cocontraction),
         "amplitude": AMPLITUDE_DEG * rng.uniform(0.8, 1.1, 3),
         "joint_lag": rng.uniform(0.0, 0.35, 3),  # strategy: which joint leads in combined movements
         "crosstalk": rng.uniform(0.05, 0.25),

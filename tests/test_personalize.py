@@ -27,13 +27,19 @@ def test_writes_results_plots_checkpoints_and_export(run_dir):
     r = json.loads((run_dir / "results.json").read_text())
     assert set(r["final"]) == {"maml", "pooled (standalone)", "pooled+fine-tune", "scratch", "maml, kinematics only",
                                "hold last encoder reading", "constant velocity", "constant acceleration",
-                               "ridge on window features (pooled)", "ridge, calibrated on the shot"}
+                               "ridge on window features (pooled)", "ridge, calibrated on the shot",
+                               "ridge on window features (pooled), encoder channels only",
+                               "ridge, calibrated on the shot, encoder channels only",
+                               "ridge on window features (pooled), IMU and encoder channels (no EMG)",
+                               "ridge, calibrated on the shot, IMU and encoder channels (no EMG)"}
     for v in r["final"].values():
         assert len(v["mse"]) == 2 and np.all(np.isfinite(v["mse"])) and np.all(np.asarray(v["rmse_deg"]) > 0)
         assert np.shape(v["per_task"]) == (2, 14)
     # the extrapolations see what the decoders see: 80 ms ahead a tuned line beats holding the last reading
     assert np.mean(r["final"]["constant velocity"]["rmse_deg"]) < np.mean(r["final"]["hold last encoder reading"][
         "rmse_deg"])
+    assert r["ridge_emg"]["pooled"]["n_tasks"] == 14 and "What the EMG adds" in (run_dir / "summary.md").read_text()
+    assert "MyoSuite/MoBL" in r["meta"]["source"]  # the default population
     h = r["headline"]
     assert h["n_tasks"] == 14 and 0 <= h["p_value"] <= 1 and h["better"] in ("maml", "maml, kinematics only")
     assert [h["epoch"] for h in r["histories"]["maml"]] == [2, 4]
