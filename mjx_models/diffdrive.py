@@ -5,7 +5,9 @@ Action: wheel angular velocities (2,) [left, right] in rad/s, clipped to
 Forward speed v = r·(ω_l + ω_r)/2, yaw rate = r·(ω_r − ω_l)/track.
 Obstacles: `n_obstacles` vertical capsules (mocap bodies) placed at reset in
 the arena, away from the start; they collide with the robot's bumper.
-Collision sensing is analytic: clearance_i = |p − o_i| − (r_robot + r_obstacle).
+Collision sensing is analytic: clearance_i = |p − o_i| − (r_robot + r_obstacle). With
+`obstacle_contact=False` the obstacles are sensed only (no contact forces: the robot can drive into them, so
+how deep it is in one can be measured, as the thesis's car environment needs).
 
 Observation (8 + 3·n_obstacles,): x, y (m), cos yaw, sin yaw, forward speed
 (m/s), yaw rate (rad/s), target − position (2, m), obstacle − position
@@ -26,7 +28,7 @@ from mjx_models.base import ASSETS, MjxRobot, State
 _XML_PATH = ASSETS / "diffdrive.xml"
 _OBSTACLE = (
     '    <body name="obstacle{i}" mocap="true" pos="{x} 0 {half_h}">\n'
-    '      <geom name="obstacle{i}" type="capsule" size="{r} {half_h}" contype="0" conaffinity="2"'
+    '      <geom name="obstacle{i}" type="capsule" size="{r} {half_h}" contype="0" conaffinity="{conaffinity}"'
     ' rgba="0.8 0.3 0.2 1"/>\n    </body>'
 )
 
@@ -42,6 +44,7 @@ class DiffDriveConfig:
     max_torque_nm: float = 1.5
     n_obstacles: int = 0
     obstacle_radius_m: float = 0.1
+    obstacle_contact: bool = True  # False: obstacles are sensed (clearances) but exert no contact force
     arena_m: float = 2.0  # half-width of the square arena
     target_min_m: float = 0.5
     collision_penalty: float = 1.0
@@ -66,7 +69,8 @@ class DiffDrive(MjxRobot):
 
     def _build_xml(self, c: DiffDriveConfig) -> str:
         obstacles = "\n".join(
-            _OBSTACLE.format(i=i, x=2 * c.arena_m + i, r=c.obstacle_radius_m, half_h=0.15)
+            _OBSTACLE.format(i=i, x=2 * c.arena_m + i, r=c.obstacle_radius_m, half_h=0.15,
+                             conaffinity=2 if c.obstacle_contact else 0)
             for i in range(c.n_obstacles)
         )
         return _XML_PATH.read_text().format(
@@ -118,9 +122,7 @@ class DiffDrive(MjxRobot):
         k_yaw, k_target, k_obst = jax.random.split(rng, 3)
         yaw = jax.random.uniform(k_yaw, (), minval=-jnp.pi, maxval=jnp.pi)
         target = self._sample_xy(k_target, 1, c.target_min_m)[0]
-        data = mjx.make_data(model)
-        qpos = data.qpos.at[3].set(jnp.cos(yaw / 2)).at[6].set(jnp.sin(yaw / 2))
-        mocap = data.mocap_pos.at[0, :2].set(target)
+        obst = None
         if c.n_obstacles:
             clear = c.body_radius_m + c.obstacle_radius_m + 0.15
             obst = self._sample_xy(k_obst, c.n_obstacles, clear)
@@ -128,7 +130,17 @@ class DiffDrive(MjxRobot):
             d = obst - target
             dn = jnp.linalg.norm(d, axis=-1, keepdims=True)
             obst = jnp.where(dn < clear, target + d / jnp.maximum(dn, 1e-6) * clear, obst)
-            mocap = mocap.at[1:, :2].set(obst).at[1:, 2].set(0.15)
+        return self.reset_to(model, yaw, target, obst)
+
+    def reset_to(self, model: mjx.Model, yaw: jax.Array, target: jax.Array, obstacles: jax.Array | None = None,
+                 ) -> State:
+        """Reset at the origin heading `yaw` (rad), the target at xy `target` (2,) and the obstacles at xy
+        `obstacles` (n_obstacles, 2) (None: where the model puts them, outside the arena)."""
+        data = mjx.make_data(model)
+        qpos = data.qpos.at[3].set(jnp.cos(yaw / 2)).at[6].set(jnp.sin(yaw / 2))
+        mocap = data.mocap_pos.at[0, :2].set(target)
+        if obstacles is not None:
+            mocap = mocap.at[1:, :2].set(obstacles).at[1:, 2].set(0.15)
         data = mjx.forward(model, data.replace(qpos=qpos, mocap_pos=mocap))
         reward, metrics = self._reward(data)
         zero = jnp.zeros((), jnp.float32)
