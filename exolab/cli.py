@@ -400,9 +400,10 @@ COMMANDS: dict[str, Command] = {
         "train PPO or Q-PPO on an environment and evaluate it the way its study did",
         "Train PPO or Q-PPO (one jitted program per chunk of iterations, a progress bar over environment steps, "
         "orbax checkpoints: a rerun resumes) on --env and evaluate: greedy return (cartpole, mountaincar), the "
-        "FES study's Table 1 and spasm test on the MJX arm (fes), success rate per target region (lap_reach), "
-        "success and collisions (car_nav). Writes results.json, summary.md, plots and the exported policy to "
-        "--out.", out_help="output folder (None: runs/rl_<env>)"),
+        "FES study's Table 1 and spasm test on the MJX arm (fes), success rate per target region (lap_reach: the "
+        "thesis's environment, lap_reach_shaped: the earlier shaped variant), success and collisions (car_nav: the "
+        "thesis's appendix B, car_nav_shaped: the earlier variant). Writes results.json, summary.md, plots and "
+        "the exported policy to --out.", out_help="output folder (None: runs/rl_<env>)"),
     "tune": Command(
         _config("tune", "TuneJob"), _job("tune", "TuneJob", out=lambda cfg: f"runs/tune_{cfg.robot}"),
         "tune controller parameters by gradient descent through the MJX simulator",

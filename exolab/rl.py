@@ -3,8 +3,11 @@
 Evaluations: CartPole/MountainCar — greedy return over 10 episodes; FES reach — the study's Table 1
 (absolute error, settling time, smoothness; 10 repetitions per test target with a ±2° start jitter) and the
 spasm test on the MJX arm, whichever arm it was trained on, and the same on a second subject's arm
-(`mjx_models.fes_elbow.second_subject`); laparoscope — success rate over 10 trials in each
-of the four target regions.
+(`mjx_models.fes_elbow.second_subject`); laparoscope — success rate over 10 trials in each of the
+environment's target regions (`lap_reach`: roll/pitch quadrant × insertion depth; `lap_reach_shaped`: the four
+quadrants); car — success and collisions over 20 episodes (`car_nav`: the thesis's appendix B, also how its
+episodes ended; `car_nav_shaped`: the earlier variant). `lap_reach` and `car_nav` are the thesis's environments,
+the `_shaped` ones the variants the recorded S4 results used (docs/s4_laparoscope.md).
 """
 
 from __future__ import annotations
@@ -30,9 +33,11 @@ from learners.rl_eval import episode_returns
 from mjx_models.fes_elbow import FesElbow, second_subject
 from tasks.rl import make
 from tasks.rl.fes_reach import FesReach, evaluate_study
-from tasks.rl.lap_reach import REGIONS, LapReach
+from tasks.rl.lap_reach import LapReach
 
-ENV_CHOICES = ("cartpole", "mountaincar", "fes", "lap_reach", "car_nav")
+ENV_CHOICES = ("cartpole", "mountaincar", "fes", "lap_reach", "lap_reach_shaped", "car_nav", "car_nav_shaped")
+LAP_ENVS = ("lap_reach", "lap_reach_shaped")
+CAR_ENVS = ("car_nav", "car_nav_shaped")
 
 # The published S3/S4 results were produced with the earlier PPO behaviour (`learners.ppo.LEGACY`); they keep it
 # until they are rerun with the Brax-matching defaults (docs/ppo_vs_brax.md).
@@ -51,6 +56,10 @@ DEFAULTS: dict[str, PPOConfig] = {
                              num_minibatches=8, clip_value=False, reward_scale=0.1, actor_hidden=(256, 256),
                              critic_hidden=(256, 256)),
 }
+# the shaped variants train with the settings their recorded results used; the thesis's environments take the same
+# settings (not tuned for them)
+DEFAULTS["lap_reach_shaped"] = DEFAULTS["lap_reach"]
+DEFAULTS["car_nav_shaped"] = DEFAULTS["car_nav"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,8 +106,8 @@ def _qppo_base(env: str, variant: str) -> PPOConfig:
     the environment's rollout sizes, budget and reward scale; the legacy variant as it ran (Table V's sizes on the
     laparoscope, the environment's PPO defaults elsewhere)."""
     if variant == "legacy":
-        return qppo_legacy_config().ppo if env == "lap_reach" else DEFAULTS[env]
-    if env == "lap_reach":
+        return qppo_legacy_config().ppo if env in LAP_ENVS else DEFAULTS[env]
+    if env in LAP_ENVS:
         return thesis_ppo()
     d = DEFAULTS[env]
     return thesis_ppo(num_envs=d.num_envs, num_steps=d.num_steps, total_timesteps=d.total_timesteps,
@@ -116,11 +125,11 @@ def build_env(run: RLRun, log: Callable[[str], None]):
     if run.env in ("cartpole", "mountaincar"):
         env = make(run.env)
         return env, env, {}
-    if run.env == "lap_reach":
-        env = LapReach()
+    if run.env in LAP_ENVS:
+        env = LapReach(variant="thesis" if run.env == "lap_reach" else "shaped")
         return env, env, {}
-    if run.env == "car_nav":
-        env = make("car_nav")
+    if run.env in CAR_ENVS:
+        env = make(run.env)
         return env, env, {}
     real = FesReach(init_noise_deg=2.0)
     if run.fes_arm == "mjx":
@@ -144,6 +153,8 @@ def evaluate(run: RLRun, env, policy, key) -> dict:
         return {"greedy_return_mean": float(rets.mean()), "greedy_return_sd": float(rets.std()),
                 "returns": np.asarray(rets).tolist()}
     if run.env == "car_nav":
+        return evaluate_car(env, policy, key)
+    if run.env == "car_nav_shaped":
         def drive(k):
             def body(s, _):
                 s = env.step(s, policy(s.obs))
@@ -159,7 +170,7 @@ def evaluate(run: RLRun, env, policy, key) -> dict:
                 "collision_steps_per_episode": float(coll.mean()),
                 "episodes_without_collision": int(np.sum(coll == 0)),
                 "mean_steps_to_reach": float(steps[ok].mean()) if ok.any() else None}
-    if run.env == "lap_reach":
+    if run.env in LAP_ENVS:
         def trial(k, region):
             s = env.reset_in_region(k, region)
 
@@ -170,17 +181,20 @@ def evaluate(run: RLRun, env, policy, key) -> dict:
 
             zero = jnp.zeros((), jnp.float32)
             (s, reached, steps), _ = jax.lax.scan(body, (s, zero, zero), None, length=env.episode_steps)
-            return reached, steps
+            return reached, steps, s.info["distance"], s.info["reached"]
 
         keys = jax.random.split(key, 10)
         out = {}
         f = jax.jit(jax.vmap(trial, in_axes=(0, None)))
-        for r, name in enumerate(REGIONS):
-            reached, steps = f(keys, r)
+        for r, name in enumerate(env.regions):
+            reached, steps, final_d, final_in = f(keys, r)
             out[name] = {"successes": int(np.sum(reached)), "trials": 10,
                          "mean_steps_to_reach": float(np.mean(np.asarray(steps)[np.asarray(reached) > 0]))
                          if np.any(reached) else None}
-        out["success_rate"] = sum(v["successes"] for v in out.values()) / (10 * len(REGIONS))
+            if env.variant == "thesis":  # the episode runs on after a reach: where the tip is at its end
+                out[name].update(in_target_at_end=int(np.sum(final_in)),
+                                 mean_final_distance_mm=float(1000 * np.mean(final_d)))
+        out["success_rate"] = sum(v["successes"] for v in out.values()) / (10 * len(env.regions))
         return out
     # FES: Table 1 and the spasm test on the real (MJX) arm; the same policy on a second subject's arm
     other = FesReach(init_noise_deg=2.0, robot=FesElbow(second_subject()))
@@ -188,11 +202,43 @@ def evaluate(run: RLRun, env, policy, key) -> dict:
     return {**evaluate_study(env, policy, key), "second_subject": second}
 
 
+def evaluate_car(env, policy, key, episodes: int = 20) -> dict:
+    """The thesis's car (`car_nav`): `episodes` episodes, each until its first `done`; success = the target
+    reached before the episode ended; collision steps (level ≥ 1) over the episode; how it ended."""
+    def drive(k):
+        def body(c, _):
+            s, alive, reached, coll, first = c
+            s = env.step(s, policy(s.obs))
+            hit = alive * s.info["reached"] * (1 - reached)
+            first = jnp.where(hit > 0, s.info["step_count"], first)
+            reached = jnp.maximum(reached, alive * s.info["reached"])
+            coll = coll + alive * (s.info["collision_level"] > 0)
+            ends = alive * s.done
+            c = (s, alive * (1 - s.done), reached, coll, first)
+            return c, (ends * s.info["out_of_bounds"], ends * s.info["critical"])
+
+        zero = jnp.zeros((), jnp.float32)
+        (_, _, reached, coll, first), (out, crit) = jax.lax.scan(
+            body, (env.reset(k), jnp.ones(()), zero, zero, jnp.zeros((), jnp.int32)), None,
+            length=env.episode_steps)
+        return reached, coll, first, out.sum(), crit.sum()
+
+    reached, coll, first, out, crit = (np.asarray(x) for x in
+                                       jax.jit(jax.vmap(drive))(jax.random.split(key, episodes)))
+    ok = reached > 0
+    return {"success_rate": float(ok.mean()), "episodes": episodes,
+            "collision_steps_per_episode": float(coll.mean()), "episodes_without_collision": int(np.sum(coll == 0)),
+            "mean_steps_to_reach": float(first[ok].mean()) if ok.any() else None,
+            "ended_out_of_bounds": int(np.sum(out > 0)), "ended_critical_collision": int(np.sum(crit > 0))}
+
+
 @dataclasses.dataclass(frozen=True)
 class RLJob:
     """`exolab rl`: train PPO or Q-PPO on one environment and evaluate it the way its study did."""
 
-    env: Literal["cartpole", "mountaincar", "fes", "lap_reach", "car_nav"] = "cartpole"  # the environment
+    # the environment; lap_reach / car_nav as the thesis defines them, *_shaped the earlier variants
+    env: Literal["cartpole", "mountaincar", "fes", "lap_reach", "lap_reach_shaped", "car_nav",
+                 "car_nav_shaped"] = "cartpole"
     algo: Literal["ppo", "qppo"] = "ppo"  # PPO, or the thesis's Q-PPO
     steps: int | None = None  # total environment steps (None: the environment's, DEFAULTS)
     envs: int | None = None  # parallel environments (None: the environment's, DEFAULTS)
@@ -278,13 +324,22 @@ def format_summary(r: dict) -> str:
     if "greedy_return_mean" in ev:
         lines.append(f"greedy return over 10 episodes: {ev['greedy_return_mean']:.1f} ± {ev['greedy_return_sd']:.1f}")
     elif "collision_steps_per_episode" in ev:
-        lines.append(f"{ev['success_rate']:.0%} of 20 episodes reached the target; "
+        lines.append(f"{ev['success_rate']:.0%} of {ev['episodes']} episodes reached the target; "
                      f"{ev['episodes_without_collision']} without a collision; "
                      f"{ev['collision_steps_per_episode']:.1f} steps in contact per episode")
+        if "ended_critical_collision" in ev:
+            lines.append(f"ended early: {ev['ended_out_of_bounds']} out of the arena, "
+                         f"{ev['ended_critical_collision']} by a critical collision")
     elif "success_rate" in ev:
-        lines += ["| region | successes / 10 | mean steps to reach |", "|---|---|---|"]
-        lines += [f"| {k} | {v['successes']} | {_steps(v['mean_steps_to_reach'])} |"
-                  for k, v in ev.items() if isinstance(v, dict)]
+        rows = {k: v for k, v in ev.items() if isinstance(v, dict)}
+        if any("in_target_at_end" in v for v in rows.values()):
+            lines += ["| region | successes / 10 | mean steps to reach | in the target at the end / 10 | "
+                      "final distance mm |", "|---|---|---|---|---|"]
+            lines += [f"| {k} | {v['successes']} | {_steps(v['mean_steps_to_reach'])} | {v['in_target_at_end']} | "
+                      f"{v['mean_final_distance_mm']:.1f} |" for k, v in rows.items()]
+        else:
+            lines += ["| region | successes / 10 | mean steps to reach |", "|---|---|---|"]
+            lines += [f"| {k} | {v['successes']} | {_steps(v['mean_steps_to_reach'])} |" for k, v in rows.items()]
         lines.append(f"\nsuccess rate {ev['success_rate']:.0%} (the thesis: 2–3 in 10)")
     else:
         lines += [f"trained on the {r['training_arm']}; evaluated on the MJX arm, 10 repetitions per target; "

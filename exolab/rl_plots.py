@@ -29,6 +29,8 @@ def plot_results(r: dict, out: pathlib.Path) -> list[pathlib.Path]:
         ax.bar(regions, [ev[k]["successes"] for k in regions])
         ax.axhspan(2, 3, color="C3", alpha=0.2, label="the thesis (2–3 in 10)")
         ax.set(ylim=(0, 10), ylabel="successes in 10 trials", title="laparoscope reaching by target region")
+        if len(regions) > 4:  # quadrant × insertion depth (lap_reach): long labels
+            ax.tick_params(axis="x", labelrotation=35, labelsize=7)
         ax.legend()
         paths.append(_save(fig, out / "lap_success.png"))
     return paths

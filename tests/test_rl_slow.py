@@ -16,10 +16,10 @@ from tasks.rl.fes_arm_model import FitConfig, fit_arm_model
 
 pytestmark = pytest.mark.slow
 
-BUDGET = {"mountaincar": 1_000_000, "fes_reach": 45_000, "fes_reach_model": 45_000, "lap_reach": 2_000_000,
-          "car_nav": 2_000_000, "cartpole": 100_000}
-CONFIG = {"mountaincar": "mountaincar", "fes_reach": "fes", "fes_reach_model": "fes", "lap_reach": "lap_reach",
-          "car_nav": "car_nav", "cartpole": "cartpole"}
+BUDGET = {"mountaincar": 1_000_000, "fes_reach": 45_000, "fes_reach_model": 45_000, "lap_reach_shaped": 2_000_000,
+          "car_nav_shaped": 2_000_000, "cartpole": 100_000}
+CONFIG = {"mountaincar": "mountaincar", "fes_reach": "fes", "fes_reach_model": "fes",
+          "lap_reach_shaped": "lap_reach_shaped", "car_nav_shaped": "car_nav_shaped", "cartpole": "cartpole"}
 
 
 def _env(name):
@@ -35,13 +35,14 @@ def _returns(metrics):
     return r[:n].mean(), r[-n:].mean()
 
 
-@pytest.mark.parametrize("name", ["mountaincar", "fes_reach", "fes_reach_model", "lap_reach", "car_nav"])
+# the shaped laparoscope and car (what these thresholds were set on); the thesis's variants are not yet guarded here
+@pytest.mark.parametrize("name", ["mountaincar", "fes_reach", "fes_reach_model", "lap_reach_shaped", "car_nav_shaped"])
 def test_ppo_improves_return(name):
     cfg = dataclasses.replace(DEFAULTS[CONFIG[name]], total_timesteps=BUDGET[name])
     env = _env(name)
     ppo = make_train(cfg, env)
     ts, m = jax.jit(ppo.train)(jax.random.PRNGKey(0))
-    if name in ("mountaincar", "lap_reach"):
+    if name in ("mountaincar", "lap_reach_shaped"):
         # mountaincar: the stochastic training policy rarely reaches the flag; the greedy one must.
         # lap_reach: only episodes that reach the target end early, so the returns of finished episodes are
         # ~200 from the first lucky reach on; the greedy policy must reach most new targets instead.
