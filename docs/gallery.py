@@ -54,7 +54,7 @@ GALLERY = [
                                    "environment steps (one episode per iteration)"})
         for arm, label in (("model", "learned arm model"), ("mjx", "MJX arm")) for seed in range(3)]),
     ("S3 / S4 · reinforcement learning", "s4_laparoscope.md", [
-        ("rl_lap_reach_qppo", "exolab rl --env lap_reach --algo qppo", {
+        ("rl_lap_reach_qppo", "exolab rl --env lap_reach_shaped --algo qppo", {
             "learning_curve.png": "Q-PPO on the laparoscope reach: training return against environment steps",
             "lap_success.png": "the trained Q-PPO agent's success rate in each of the four target regions"}),
         ("ppo_vs_brax_cpu", "python benchmarks/ppo_vs_brax.py --envs inverted_pendulum --seeds 3 --num-envs 32 "
