@@ -145,8 +145,9 @@ def study_config() -> MyoConfig:
 
 
 def small_config() -> MyoConfig:
-    """Same 8 × 14 × 5 structure with quicker movements and two cycles per repetition, for tests and CI."""
-    return MyoConfig(move_s=(0.5, 0.8), rest_s=0.2, hold_s=0.2, cycles=2, pause_s=(0.2, 0.6))
+    """Same 8 × 14 × 5 structure with quicker movements and two cycles per repetition, for tests and CI; its EMG is
+    the torque read-out (the musculoskeletal EMG of these 560 repetitions takes about 6 minutes on 2 cores)."""
+    return MyoConfig(move_s=(0.5, 0.8), rest_s=0.2, hold_s=0.2, cycles=2, pause_s=(0.2, 0.6), emg_source="torque")
 
 
 @dataclasses.dataclass

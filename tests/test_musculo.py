@@ -194,3 +194,21 @@ def test_population_emg_is_deterministic_and_matches_a_serial_run(arm):
         np.testing.assert_array_equal(x, y)
         assert x.dtype == np.float32 and np.all(np.isfinite(x))
     assert not np.array_equal(a[0], a[2])  # another user, another EMG
+
+
+def test_make_dataset_on_the_musculoskeletal_population_end_to_end():
+    """The dataset's musculo branch (the default population) at a tiny scale: 2 users × 14 movements × 1 repetition
+    through exo3, the users' arms, the electrodes and the causal pipeline; the kinematics are the torque
+    population's, the EMG is not; the main job's config resolves to it."""
+    import dataclasses
+
+    assert myo.default_config().emg_source == "musculo" and myo.small_config().emg_source == "torque"
+    cfg = dataclasses.replace(myo.small_config(), n_users=2, n_reps=1, emg_source="musculo")
+    ds = myo.make_dataset(cfg, jax.random.PRNGKey(0), keep_raw=True)
+    torque = myo.make_dataset(dataclasses.replace(cfg, emg_source="torque"), jax.random.PRNGKey(0), keep_raw=True)
+    assert ds.tasks.signals.shape == torque.tasks.signals.shape and ds.tasks.signals.shape[-1] == 21
+    x, y = np.asarray(ds.tasks.signals), np.asarray(torque.tasks.signals)
+    assert np.all(np.isfinite(x))
+    np.testing.assert_array_equal(x[..., 9:], y[..., 9:])  # gyroscopes and encoders: the same movement
+    emg = np.concatenate([r["emg"] for task in ds.raw for r in task])
+    assert emg.std(0).min() > 1e-3 and not np.allclose(x[..., :9], y[..., :9], atol=1e-3)

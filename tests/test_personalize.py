@@ -39,7 +39,7 @@ def test_writes_results_plots_checkpoints_and_export(run_dir):
     assert np.mean(r["final"]["constant velocity"]["rmse_deg"]) < np.mean(r["final"]["hold last encoder reading"][
         "rmse_deg"])
     assert r["ridge_emg"]["pooled"]["n_tasks"] == 14 and "What the EMG adds" in (run_dir / "summary.md").read_text()
-    assert "MyoSuite/MoBL" in r["meta"]["source"]  # the default population
+    assert "joint torques" in r["meta"]["source"]  # the small dataset's quick population (the default is musculo)
     h = r["headline"]
     assert h["n_tasks"] == 14 and 0 <= h["p_value"] <= 1 and h["better"] in ("maml", "maml, kinematics only")
     assert [h["epoch"] for h in r["histories"]["maml"]] == [2, 4]
