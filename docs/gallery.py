@@ -79,8 +79,8 @@ GALLERY = [
                                "pulses"}),
     ]),
     ("S6 · EEG motor imagery", "s6_bci.md", [
-        ("bci_eegmmidb_baselines_perm20", "exolab bci --data ../shared/data/eegmmidb --decoders none --protocols "
-         "within,cross,cv5,study_within,study_pooled --permutations 20", {
+        ("bci_eegmmidb_baselines_perm100", "exolab bci --data ../shared/data/eegmmidb --decoders none --protocols "
+         "within,cross,cv5,study_within,study_pooled --permutations 100", {
              "confusion_baselines.png": "CSP + LDA and tangent space + LR on the real EEGMMIDB subjects: "
                                         "confusion matrices"}),
         ("bci_eegmmidb_within300", "exolab bci --data ../shared/data/eegmmidb --decoders cnn_lstm,eegnet "
