@@ -123,7 +123,8 @@ def main() -> None:
             ds = reprocess(raw_base, cfg)
         else:
             ds = myo.make_dataset(cfg, jax.random.PRNGKey(0), keep_raw=raw_base is None)
-            raw_base = raw_base or ds
+            if raw_base is None:
+                raw_base = ds
         timing[name] = time.perf_counter() - t0
         results[name] = score(ds, args.splits, mc)
         r = results[name]

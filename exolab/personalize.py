@@ -234,7 +234,7 @@ def run(cfg: PersonalizeConfig, out: pathlib.Path, progress: Progress | None = N
         final["maml, kinematics only"] = _pick(histories["maml_kinematics"][-1], "after")
     if kin is not None:
         final |= _baselines(ts, split, pools, norm, st, key, kin, mc)
-    final |= _ridge(ts, split, pools, norm, st, key, kin, prior, mc, meta["targets_in_rad"])
+    final |= ridge_rows(ts, split, pools, norm, st, key, kin, prior, mc, meta["targets_in_rad"])
     maml_before = _pick(histories["maml"][-1], "before")
     before = {"maml": maml_before, "pooled+fine-tune": final["pooled (standalone)"]}
     if "maml_kinematics" in histories:
@@ -320,15 +320,16 @@ EMG_CHANNELS = tuple(range(9))  # the simulated TaskSet's first 9 channels are t
 
 def reference_predictors(ts, split, st, key, mc: MAMLConfig, seeds: int = 1, prior: str = "auto") -> dict:
     """The main job's rows that need no network training, on a simulated TaskSet: the encoder extrapolations and
-    the ridge regressions (all channels and encoder channels alone), scored on the learners' query windows."""
+    the ridge regressions (`ridge_rows`: all channels, no EMG, encoders alone), scored on the learners' query
+    windows."""
     kin = list(myo.ENCODER_CHANNELS)
     norm, pools = seeded(st, seeds), seeded(split, seeds)
     _, prior_fit = decoder_prior(prior, ts, split, st, kin, jax.random.fold_in(key, 4))
     return (_baselines(ts, split, pools, norm, st, key, kin, mc)
-            | _ridge(ts, split, pools, norm, st, key, kin, prior_fit, mc, True))
+            | ridge_rows(ts, split, pools, norm, st, key, kin, prior_fit, mc, True))
 
 
-def _ridge(ts, split, pools, norm, st, key, kin, prior, mc, targets_in_rad) -> dict:
+def ridge_rows(ts, split, pools, norm, st, key, kin, prior, mc, targets_in_rad) -> dict:
     """The field's standard regressor (`learners.ridge_baseline`), pooled and per-user calibrated, on the learners'
     query windows; its features and penalty chosen on the training tasks. With encoder channels, also its twin
     on the encoder channels alone and on every channel but the EMG (what the EMG and the IMU add to the field's

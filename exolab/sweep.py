@@ -223,9 +223,9 @@ def sweep(out: pathlib.Path, decoders, ways, shots, seeds: int, maml_cfg: MAMLCo
 
 def baselines(ts, split, st, meta, shots, seeds: int, maml_cfg: MAMLConfig, key) -> dict:
     """{K: {baseline name: per-seed final MSE}}: the encoder extrapolations (`learners.kinematic_baselines`) and the
-    ridge regressions (`learners.ridge_baseline`: pooled and calibrated on the K support shots, all channels and
-    encoder channels alone) on the query windows the K-shot evaluation draws (the learners' evaluation key); {}
-    without encoder channels."""
+    ridge regressions (`personalize.ridge_rows`: pooled and calibrated on the K support shots, on all channels,
+    without the EMG where the data have it, and on the encoder channels alone) on the query windows the K-shot
+    evaluation draws (the learners' evaluation key); {} without encoder channels."""
     kin = meta.get("kinematic_channels")
     if not kin:
         return {}
@@ -243,8 +243,8 @@ def baselines(ts, split, st, meta, shots, seeds: int, maml_cfg: MAMLConfig, key)
             continue
         out[str(k)] = {name: np.asarray(r[kind]["test/after"]).tolist()
                        for kind, name in personalize.BASELINE_NAMES.items()}
-        ridge = personalize._ridge(ts, split, pools, norm, st, key, kin, prior,
-                                   dataclasses.replace(maml_cfg, k_shot=k), meta["targets_in_rad"])
+        ridge = personalize.ridge_rows(ts, split, pools, norm, st, key, kin, prior,
+                                       dataclasses.replace(maml_cfg, k_shot=k), meta["targets_in_rad"])
         out[str(k)] |= {name: np.asarray(v["mse"]).tolist() for name, v in ridge.items()}
     return out
 

@@ -35,9 +35,11 @@ RECENT = 64  # samples averaged into the second feature block (33 ms at 1925 Hz)
 def features(x, sig_stats, recent: int = RECENT, channels=None):
     """Raw windows x (..., W, C) → features (..., 2C' + 1): last sample and mean of the last `recent`, z-scored,
     of the C' input `channels` (None: all C)."""
-    z = (x - sig_stats[0]) / sig_stats[1]
+    mean, std = sig_stats
     if channels is not None:
-        z = z[..., jnp.asarray(channels)]
+        channels = np.asarray(channels)  # a static index: the statistics may be numpy arrays
+        x, mean, std = x[..., channels], mean[..., channels], std[..., channels]
+    z = (x - mean) / std
     ones = jnp.ones(z.shape[:-2] + (1,), z.dtype)
     return jnp.concatenate([z[..., -1, :], z[..., -recent:, :].mean(-2), ones], -1)
 
