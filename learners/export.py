@@ -2,11 +2,14 @@
 
 `save(path, fn, example, manifest)` writes `path` (a directory) holding
 `function.stablehlo` (the serialised, batch-polymorphic export of
-fn(x (B, ...)) -> y) and `manifest.json` (shapes, dtypes, normalisation, rates,
-network description, versions, and `digest`: the SHA-256 of the serialised
-program — which holds the weights — and of the input and output shapes and
-dtypes). `load(path)` checks the digest and the program's own input shape
-against the manifest, and returns a callable on numpy arrays that needs jax
+fn(x (B, ...)) -> y), `single.stablehlo` (fn on one unbatched input: what a
+control loop calls, about twice as fast as the batched program at B = 1 for the
+recurrent decoders) and `manifest.json` (shapes, dtypes, normalisation, rates,
+network description, versions, and `digest` / `single_digest`: the SHA-256 of
+each serialised program — which holds the weights — and of the input and output
+shapes and dtypes). `load(path)` checks the digests and the programs' own input
+shapes against the manifest (an artefact without `single.stablehlo` runs single
+inputs through the batched program), and returns a callable on numpy arrays that needs jax
 but neither flax nor optax. Both files are written into a temporary directory
 that then replaces `path` as a whole, so a killed save leaves the previous
 artefact or none, never a mismatched pair.
@@ -58,6 +61,7 @@ def save(path, fn: Callable, example: np.ndarray, manifest: dict | None = None) 
     (b,) = jax.export.symbolic_shape("batch")
     spec = jax.ShapeDtypeStruct((b, *example.shape), example.dtype)
     exp = jax.export.export(jax.jit(jax.vmap(fn)))(spec)
+    single = bytes(jax.export.export(jax.jit(fn))(jax.ShapeDtypeStruct(example.shape, example.dtype)).serialize())
     out = jax.eval_shape(jax.vmap(fn), jax.ShapeDtypeStruct((1, *example.shape), example.dtype))
     meta = {
         "manifest_version": MANIFEST_VERSION,
@@ -68,8 +72,10 @@ def save(path, fn: Callable, example: np.ndarray, manifest: dict | None = None) 
     }
     program = bytes(exp.serialize())
     meta["digest"] = digest(program, meta)
+    meta["single_digest"] = digest(single, meta)
     tmp = pathlib.Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}."))
     (tmp / "function.stablehlo").write_bytes(program)
+    (tmp / "single.stablehlo").write_bytes(single)
     (tmp / "manifest.json").write_text(json.dumps(meta, indent=2) + "\n")
     old = None
     if path.exists():
@@ -118,6 +124,18 @@ class Exported:
         if tuple(self._exp.in_avals[0].shape[1:]) != self.input_shape:
             raise ValueError(f"{path}: the program takes {self._exp.in_avals[0].shape[1:]} but the manifest says "
                              f"{self.input_shape}; re-export it")
+        self._batched = jax.jit(self._exp.call)  # jitted: the C++ dispatch path (an eager `call` costs ~0.5 ms)
+        self._single = None
+        if "single_digest" in self.manifest:
+            one = (path / "single.stablehlo").read_bytes() if (path / "single.stablehlo").is_file() else b""
+            if self.manifest["single_digest"] != digest(one, self.manifest):
+                raise ValueError(f"{path}: single.stablehlo is missing or does not match the digest in "
+                                 f"manifest.json (a damaged, edited or mismatched artefact); re-export it")
+            exp1 = jax.export.deserialize(bytearray(one))
+            if tuple(exp1.in_avals[0].shape) != self.input_shape:
+                raise ValueError(f"{path}: single.stablehlo takes {exp1.in_avals[0].shape} but the manifest says "
+                                 f"{self.input_shape}; re-export it")
+            self._single = jax.jit(exp1.call)
         self.dtype = np.dtype(self.manifest["input"]["dtype"])
 
     def __call__(self, x) -> np.ndarray:
@@ -128,7 +146,9 @@ class Exported:
         if not single and x.shape[1:] != self.input_shape:
             raise ValueError(f"input shape {x.shape} matches neither {self.input_shape} nor "
                              f"(batch, {', '.join(map(str, self.input_shape))})")
-        y = np.asarray(self._exp.call(x[None] if single else x))
+        if single and self._single is not None:
+            return np.asarray(self._single(x))
+        y = np.asarray(self._batched(x[None] if single else x))
         return y[0] if single else y
 
 

@@ -49,6 +49,23 @@ def _butter(order: int, cutoff, btype: str, fs: float) -> np.ndarray:
     return scipy.signal.butter(order, cutoff, btype=btype, fs=fs, output="sos")
 
 
+try:  # scipy's C kernel of `sosfilt`, without the per-call validation (≈0.1 ms: most of a 16 ms chunk's cost)
+    from scipy.signal._sosfilt import _sosfilt as _sosfilt_kernel
+except ImportError:  # another scipy: the public function (the same numbers, slower)
+    _sosfilt_kernel = None
+
+
+def sosfilt_columns(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`scipy.signal.sosfilt(sos, x, axis=0, zi=zi)` for float64 x (n, c) and zi (sections, 2, c): the filtered
+    x and the new state."""
+    if _sosfilt_kernel is None:
+        return scipy.signal.sosfilt(sos, x, axis=0, zi=zi)
+    xt = np.array(x.T, np.float64, order="C")
+    state = np.ascontiguousarray(np.transpose(zi, (2, 0, 1)), np.float64)
+    _sosfilt_kernel(np.asarray(sos, np.float64), xt, state)  # in place, signal by signal
+    return xt.T, np.transpose(state, (1, 2, 0))
+
+
 class StreamingFeatures:
     """Raw EMG (mV), gyroscope (deg/s) and encoder (rad) chunks → the fused (n, 9 + G + 3) input at the EMG rate.
 
@@ -80,12 +97,12 @@ class StreamingFeatures:
         if self.zi_band is None:
             self.zi_band = np.zeros((self.band_sos.shape[0], 2, emg.shape[1]))
             self.zi_env = np.zeros((self.env_sos.shape[0], 2, emg.shape[1]))
-        x, self.zi_band = scipy.signal.sosfilt(self.band_sos, emg, axis=0, zi=self.zi_band)
-        env, self.zi_env = scipy.signal.sosfilt(self.env_sos, np.abs(x), axis=0, zi=self.zi_env)
+        x, self.zi_band = sosfilt_columns(self.band_sos, emg, self.zi_band)
+        env, self.zi_env = sosfilt_columns(self.env_sos, np.abs(x), self.zi_env)
         if len(gyro):
             if self.zi_imu is None:
                 self.zi_imu = scipy.signal.sosfilt_zi(self.imu_sos)[:, :, None] * gyro[0]
-            gyro, self.zi_imu = scipy.signal.sosfilt(self.imu_sos, gyro, axis=0, zi=self.zi_imu)
+            gyro, self.zi_imu = sosfilt_columns(self.imu_sos, gyro, self.zi_imu)
         idx = self.n_emg + np.arange(len(emg))
         self.n_emg += len(emg)
         gyr = self.hold["imu"].push(gyro, idx)

@@ -39,6 +39,31 @@ def test_a_patched_weight_or_an_edited_manifest_is_refused(tmp_path):
         export.load(tmp_path / "dec")
 
 
+def test_the_single_input_program_is_checked_and_an_artefact_without_it_still_loads(tmp_path):
+    x = np.ones(4, np.float32)
+    want = 28.0 * np.tanh(x @ W)
+    f = export.load(_save(tmp_path / "dec"))
+    assert f._single is not None
+    np.testing.assert_allclose(f(x), want, rtol=1e-6)
+    np.testing.assert_allclose(f(x[None])[0], want, rtol=1e-6)
+    one = tmp_path / "dec" / "single.stablehlo"
+    data = bytearray(one.read_bytes())
+    data[data.find(np.float32(1.1).tobytes()) + 3] ^= 0x10
+    one.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="single.stablehlo is missing or does not match"):
+        export.load(tmp_path / "dec")
+    one.unlink()
+    with pytest.raises(ValueError, match="single.stablehlo is missing"):
+        export.load(tmp_path / "dec")
+    man = tmp_path / "dec" / "manifest.json"  # an artefact written before the single program existed
+    meta = json.loads(man.read_text())
+    del meta["single_digest"]
+    man.write_text(json.dumps(meta))
+    old = export.load(tmp_path / "dec")
+    assert old._single is None
+    np.testing.assert_allclose(old(x), want, rtol=1e-6)
+
+
 def test_a_save_killed_between_its_files_leaves_the_old_artefact_or_a_refused_pair(tmp_path, monkeypatch):
     _save(tmp_path / "a")
     _save(tmp_path / "b", W * 2)

@@ -96,6 +96,18 @@ def test_any_chunking_of_a_stream_gives_the_whole_streams_features(seed):
     np.testing.assert_allclose(np.concatenate(rows), whole, rtol=1e-5, atol=1e-6)
 
 
+def test_the_streaming_filter_is_scipys_sosfilt_bit_for_bit():
+    """`sosfilt_columns` calls scipy's kernel without its validation; it must give sosfilt's numbers exactly."""
+    rng = np.random.default_rng(3)
+    sos = S.bandpass_sos(S.EMG_HZ, 20.0, 450.0)
+    x, zi = rng.normal(size=(37, 9)), rng.normal(size=(sos.shape[0], 2, 9))
+    y, z = S.sosfilt_columns(sos, x, zi)
+    y0, z0 = scipy.signal.sosfilt(sos, x, axis=0, zi=zi)
+    np.testing.assert_array_equal(y, y0)
+    np.testing.assert_array_equal(z, z0)
+    assert S._sosfilt_kernel is not None  # the pinned scipy has the kernel (else the slower public path runs)
+
+
 def test_streams_must_be_two_dimensional_and_the_slow_ones_must_start_with_the_emg():
     with pytest.raises(ValueError, match="samples, channels"):
         S.StreamingFeatures().push(np.zeros(10), np.zeros((1, 9)), np.zeros((1, 3)))
