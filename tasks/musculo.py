@@ -35,11 +35,12 @@ Pipeline for one repetition (native MuJoCo, one CPU thread):
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import functools
+import itertools
 import os
 
+import joblib
 import mujoco
 import numpy as np
 import scipy.optimize
@@ -523,26 +524,39 @@ def shared_arm() -> myoarm.MyoArm:
         return myoarm.MyoArm()
 
 
+@functools.lru_cache(maxsize=4)  # a population's jobs come user by user, with two loads each
+def _user_model_cached(um: UserMuscles, load_kg: float):
+    return user_model(shared_arm(), um, load_kg)
+
+
+def repetition_emg(job: dict, um: UserMuscles, traits: dict, dt: float, cfg: myo.MyoConfig) -> np.ndarray:
+    """Raw EMG (n_emg, 9) float32 of one repetition (`population_emg`'s job dict; um, traits: its user's)."""
+    arm = shared_arm()
+    inputs, _ = excitations(arm, _user_model_cached(um, float(job["load_kg"])), job["q"], dt, um,
+                            cfg.assistance, cfg.so_hz)
+    exc = arm.channels(lead(inputs, um.delay_s, dt))
+    return emg_from_channels(np.random.default_rng(job["seed"]), exc, dt, job["n_emg"], traits, job["session"],
+                             cfg, job["fatigue"], gains=traits["gains"])
+
+
 def population_emg(users: list[dict], traits: list[dict], jobs: list[dict], dt: float, cfg: myo.MyoConfig,
                    workers: int | None = None):
-    """Raw EMG of many repetitions, in order, computed `workers` at a time (threads; MuJoCo and numpy release
-    the GIL): an iterator of (n_emg, 9) float32 arrays.
+    """Raw EMG of many repetitions, in order: an iterator of (n_emg, 9) float32 arrays, bit-identical for any
+    number of `workers` (default min(4, CPUs)). Above one worker the repetitions run in that many processes, each
+    building the arm once (≈3 s): inverse dynamics and static optimisation make many small calls that hold the
+    GIL, so threads would not run them in parallel.
 
     jobs[i]: {"user": index, "q": (T, 3) the movement in exo3 coordinates every dt, "load_kg", "n_emg",
     "session", "fatigue", "seed"}. Each user's arm is `user_model(shared_arm(), user_muscles(...), load)`; the
     electrodes see `lead(u, delay)` through `emg_from_channels` with the user's channel gains."""
-    arm = shared_arm()
     ums = [user_muscles(u, t) for u, t in zip(users, traits, strict=True)]
-    models = {(u, load): user_model(arm, ums[u], load) for u, load in {(j["user"], j["load_kg"]) for j in jobs}}
-
-    def one(job):
-        u = job["user"]
-        um, tr = ums[u], traits[u]
-        inputs, _ = excitations(arm, models[(u, job["load_kg"])], job["q"], dt, um, cfg.assistance, cfg.so_hz)
-        exc = arm.channels(lead(inputs, um.delay_s, dt))
-        return emg_from_channels(np.random.default_rng(job["seed"]), exc, dt, job["n_emg"], tr, job["session"],
-                                 cfg, job["fatigue"], gains=tr["gains"])
-
-    workers = workers or min(4, os.cpu_count() or 1)
-    with concurrent.futures.ThreadPoolExecutor(workers) as ex:
-        yield from ex.map(one, jobs)
+    args = ([ums[j["user"]] for j in jobs], [traits[j["user"]] for j in jobs])
+    workers = min(workers or min(4, os.cpu_count() or 1), len(jobs))
+    if workers <= 1:
+        yield from map(repetition_emg, jobs, *args, itertools.repeat(dt), itertools.repeat(cfg))
+        return
+    # joblib's loky processes: spawned (the parent runs JAX's threads, so no fork), reused between calls, and
+    # no `if __name__ == "__main__"` guard needed in the user's script
+    run = joblib.delayed(repetition_emg)
+    yield from joblib.Parallel(n_jobs=workers, backend="loky", return_as="generator")(
+        run(j, um, tr, dt, cfg) for j, um, tr in zip(jobs, *args, strict=True))

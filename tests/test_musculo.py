@@ -5,6 +5,8 @@ changes before the muscles' force and before the motion."""
 
 from __future__ import annotations
 
+import os
+import pathlib
 import warnings
 
 import jax
@@ -194,6 +196,31 @@ def test_population_emg_is_deterministic_and_matches_a_serial_run(arm):
         np.testing.assert_array_equal(x, y)
         assert x.dtype == np.float32 and np.all(np.isfinite(x))
     assert not np.array_equal(a[0], a[2])  # another user, another EMG
+
+
+def test_population_emg_workers_run_from_a_script_without_a_main_guard(tmp_path):
+    """The worker processes are spawned (the parent runs JAX's threads), yet a user's plain script needs no
+    `if __name__ == "__main__"` guard: it is not re-run in the workers."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "plain.py"
+    script.write_text(
+        "import jax, numpy as np\n"
+        "from tasks import musculo, myo\n"
+        "print('top level ran')\n"
+        "cfg = myo.default_config()\n"
+        "users = myo.sample_users(jax.random.PRNGKey(0), 2)\n"
+        "traits = [myo.user_traits(u, cfg) for u in users]\n"
+        "q = musculo.reach(0.002, (10, 10, 15), (0, 20, 40), rest_s=0.1, move_s=0.3, hold_s=0.1)\n"
+        "jobs = [dict(user=u, q=q, load_kg=0.0, n_emg=900, session=0, fatigue=0.1, seed=u) for u in (0, 1)]\n"
+        "out = list(musculo.population_emg(users, traits, jobs, 0.002, cfg, workers=2))\n"
+        "print('shapes', [o.shape for o in out])\n")
+    root = pathlib.Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                       env={**os.environ, "PYTHONPATH": str(root)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.count("top level ran") == 1 and "shapes [(900, 9), (900, 9)]" in r.stdout
 
 
 def test_make_dataset_on_the_musculoskeletal_population_end_to_end():

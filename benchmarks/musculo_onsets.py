@@ -1,0 +1,113 @@
+"""Why the biceps does not lead elbow flexion on the musculoskeletal population (tasks/musculo.py).
+
+On `myo.small_config()` with `emg_source="musculo"` (8 users, one repetition each), for every user's unloaded elbow
+flexion:
+
+1. the onset test of `tests/test_myo.py` (biceps envelope, 10 Hz zero-phase, at 20 % of its rise; motion at a 2°
+   excursion) and its lead against the user's electromechanical delay;
+2. the electrode channels' excitation (biceps, brachialis, brachioradialis, triceps, posterior deltoid) at rest and
+   at their largest during the first flexion, from the excitations static optimisation computes for the movement
+   exo3 recorded (captured from `make_dataset`'s call of `musculo.population_emg`);
+3. for user 0's arm, the joint torques static optimisation must supply at rest in a few postures, split into
+   gravity and the muscles' passive force (what makes the flexion start with the extensors letting go);
+4. at the start posture, each large muscle's normalised fibre length and passive force as a fraction of its
+   maximal isometric force: MuJoCo's curve with myo-sim's parameters, beside the passive force-length curve of
+   OpenSim's Thelen (2003) muscle that MoBL was built with (strain 0.6 at F0, shape 4).
+
+    python benchmarks/musculo_onsets.py        # about 1 min on 2 cores
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import mujoco
+import numpy as np
+import scipy.signal
+
+from tasks import musculo, myo
+from tasks import signals as S
+
+CHANNELS = ("biceps_brachii", "brachialis", "brachioradialis", "triceps_brachii", "deltoideus_posterior")
+
+
+def main() -> None:
+    cfg = dataclasses.replace(myo.small_config(), n_reps=1, emg_source="musculo")
+    captured = {}
+    generate = musculo.population_emg
+
+    def capture(users, traits, jobs, dt, cfg, workers=None):
+        captured.update(users=users, traits=traits, jobs=jobs, dt=dt)
+        return generate(users, traits, jobs, dt, cfg, workers)
+
+    musculo.population_emg = capture
+    try:
+        ds = myo.make_dataset(cfg, jax.random.PRNGKey(0), keep_raw=True)
+    finally:
+        musculo.population_emg = generate
+    users, traits, jobs, dt = (captured[k] for k in ("users", "traits", "jobs", "dt"))
+    arm = musculo.shared_arm()
+    col = [arm.channel_names.index(n) for n in CHANNELS]
+    sos = scipy.signal.butter(4, 10.0, fs=S.EMG_HZ, output="sos")
+    print("elbow flexion, unloaded, one repetition per user (myo.small_config(), emg_source='musculo')\n")
+    print("user  EMD ms  2° motion s  biceps onset s  lead ms  test's band ms | excitation rest → peak of the "
+          "first flexion: " + ", ".join(CHANNELS))
+    for u in range(cfg.n_users):
+        task = u * len(myo.MOVEMENTS)  # movement 0: elbow flexion, no load
+        r, job = ds.raw[task][0], jobs[task]
+        env = scipy.signal.sosfiltfilt(sos, np.abs(r["emg"][:, 0]))
+        t_env = np.arange(len(env)) / S.EMG_HZ
+        q = r["encoders"][:, 2]
+        move_on = np.argmax(np.abs(q - q[0]) > np.deg2rad(2.0)) / S.ENCODER_HZ
+        seg = (t_env > 0.15) & (t_env < move_on + 0.3)
+        base = np.median(env[(t_env > 0.15) & (t_env < 0.25)])
+        emg_on = t_env[seg][np.argmax(env[seg] > base + 0.2 * (env[seg].max() - base))]
+        emd = traits[u]["emd"]
+        um = musculo.user_muscles(users[u], traits[u])
+        inputs, _ = musculo.excitations(arm, musculo.user_model(arm, um, job["load_kg"]), job["q"], dt, um,
+                                        cfg.assistance, cfg.so_hz)
+        ch = arm.channels(inputs)[:, col]
+        t = np.arange(len(ch)) * dt
+        rest, first = ch[(t > 0.15) & (t < 0.25)].mean(0), ch[(t > 0.15) & (t < move_on + 0.5)].max(0)
+        cells = ", ".join(f"{a:.3f} → {b:.3f}" for a, b in zip(rest, first, strict=True))
+        print(f"{u:4d}  {1e3 * emd:6.0f}  {move_on:11.3f}  {emg_on:14.3f}  {1e3 * (move_on - emg_on):7.0f}  "
+              f"{1e3 * (emd - 0.01):.0f} to {1e3 * (emd + 0.15):.0f} | {cells}")
+
+    um = musculo.user_muscles(users[0], traits[0])
+    m = musculo.user_model(arm, um, 0.0)
+    d = mujoco.MjData(m)
+    print("\nuser 0's arm at rest (model coordinates: elevation plane 90°, elevation, elbow), N·m the muscles must "
+          "supply without the exoskeleton = gravity − the muscles' passive torque\n")
+    print("elevation°  elbow°  needed (plane, elevation, elbow)   gravity               muscles' passive torque")
+    z = np.zeros(3)
+
+    def vec(x):
+        return np.array2string(np.round(x, 2) + 0.0, precision=2, suppress_small=True)
+
+    for elv in (0, 20, 40):
+        for elb in (10, 45, 90):
+            q = np.deg2rad([90.0, elv, elb])
+            _, b = musculo._so_terms(arm, m, d, q, z, z, 0.0)
+            _, b1 = musculo._so_terms(arm, m, d, q, z, z, 1.0)
+            grav = b - b1
+            print(f"{elv:10d}  {elb:6d}  {vec(b):32s}  {vec(grav):20s}  {vec(grav - b)}")
+    A, _ = musculo._so_terms(arm, m, d, np.deg2rad([90.0, 0.0, 10.0]), z, z, 0.0)
+    print("\nat rest (elevation 0°, elbow 10°): normalised fibre length L, passive force / F0 by MuJoCo's curve "
+          "(myo-sim's parameters) and by Thelen 2003's (exp(4 (L − 1) / 0.6) − 1) / (exp(4) − 1)")
+    d.act[:] = 0.0
+    mujoco.mj_fwdActuation(m, d)
+    for name in ("DELT1", "DELT2", "SUPSP", "BIClong", "BRA", "BRD", "TRIlong", "TRIlat"):
+        i = m.actuator(name).id
+        lo, hi = m.actuator_gainprm[i, :2]
+        L = lo + (d.actuator_length[i] - m.actuator_lengthrange[i, 0]) * (hi - lo) / np.ptp(m.actuator_lengthrange[i])
+        thelen = max(0.0, (np.exp(4 * (L - 1) / 0.6) - 1) / (np.exp(4) - 1))
+        print(f"  {name:8s} L {L:.3f}  MuJoCo {-d.actuator_force[i] / m.actuator_gainprm[i, 2]:.3f}  "
+              f"Thelen {thelen:.3f}")
+    print("\nN·m per unit activation at rest (elevation 0°, elbow 10°), (plane, elevation, elbow):")
+    for name in ("BIClong", "BICshort", "BRA", "BRD", "TRIlong", "TRIlat", "DELT3"):
+        print(f"  {name:9s} {vec(A[:, arm.muscles.index(name)])}")
+
+
+if __name__ == "__main__":
+    main()
