@@ -137,13 +137,16 @@ def plot(r: dict, path: pathlib.Path) -> pathlib.Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    fig, ax = plt.subplots(figsize=(10.0, 4.6))
     hs = r["horizons_ms"]
+    learners = sorted({n for v in r["learners_rmse_deg"].values() for n in v})
+    colours = iter(plt.get_cmap("tab20").colors)
     for name in BASELINES.values():
-        ax.plot(hs, [r["test_users_rmse_deg"][h][name] for h in hs], "o--", label=name)
-    for name in sorted({n for v in r["learners_rmse_deg"].values() for n in v}):
+        ax.plot(hs, [r["test_users_rmse_deg"][h][name] for h in hs], "o--", color=next(colours), label=name)
+    for name in learners:
         pts = [(h, r["learners_rmse_deg"][h][name]) for h in hs if h in r["learners_rmse_deg"]]
-        ax.plot(*zip(*pts, strict=True), "s-", label=name)
+        style = "^:" if name.startswith("ridge") else "s-"  # the field's regressor apart from the networks
+        ax.plot(*zip(*pts, strict=True), style, color=next(colours), label=name)
     ax.axhline(r["noise_multiple"] * r["encoder_noise_deg"], color="grey", lw=0.8, ls=":",
                label=f"{r['noise_multiple']:g} × encoder noise")
     ax.axvline(r["default_horizon_ms"], color="k", lw=0.8, ls="-.", label="default horizon (rule)")
@@ -151,7 +154,7 @@ def plot(r: dict, path: pathlib.Path) -> pathlib.Path:
     ax.set_ylabel("joint-angle RMSE, unseen users (deg)")
     ax.set_yscale("log")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
