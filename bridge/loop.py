@@ -11,8 +11,9 @@ Each tick (`step`, at `rate_hz`):
    EMG samples, or with `features` whatever `features(emg (emg_buffer, C), aux (aux_buffer, A), encoders
    (encoder_buffer, 3) deg)` makes of the buffered streams (newest sample last; run and timed with the decoder),
    or, when `features` is a streaming extractor (a `push` method), the newest window that
-   `features.push(emg (n, C), aux (m, A), encoders (k, 3) deg)` returns for each tick's new samples (its
-   filters carry their state from tick to tick, as the offline pipeline's do; it returns None until full);
+   `features.push(emg (n, C), aux (m, A), encoders (k, 3) deg)` returns for each tick's new samples, pushed in
+   every tick that received any, EMG or not (its filters carry their state from tick to tick, as the offline
+   pipeline's do; it returns None until full);
 4. pressure = Kp (q_ref − q) − Kd q̇ + gravity_fn(q) (the study's Kp = 32, Kd = 4.5, psi per rad and per rad/s);
 5. zero pressure while any link is silent past its timeout (default: the encoders `ENCODER_TIMEOUT_PERIODS`
    control periods, EMG and IMU `STREAM_TIMEOUT_PERIODS`) or the decoder is late; `safety.clamp` always;
@@ -208,7 +209,9 @@ class ControlLoop:
                 new_aux = x
                 self._aux_buf = _push(self._aux_buf, x)
                 self.watchdog.kick("aux", now)
-        if self._stream is not None and len(new_emg):
+        if self._stream is not None and (len(new_emg) or len(new_aux) or len(new_enc)):
+            # every tick's samples, EMG or none: the IMU and encoder frames of a tick without EMG (the TCP stream
+            # arrives in bursts) would otherwise never reach the extractor, whose hold then runs ahead of them
             w = self._stream.push(new_emg, new_aux, new_enc)
             self._window = self._window if w is None else w
         return raw

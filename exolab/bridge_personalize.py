@@ -238,7 +238,11 @@ def meta_model(job: OnlineJob, out: pathlib.Path, progress: Progress | None = No
     split = myo.scenario_split(ds, "new_users_new_movements", seed=0)
     ts = ds.tasks
     st = stats(ts, split["train_tasks"], split["train_shots"])
-    dec = make_decoder(personalize.DECODER_ALIASES["attention"], ts.horizon // ts.target_stride, 3)
+    # the main job's decoder: a correction to the encoders' extrapolation, its fit tuned on the training users
+    residual, prior = personalize.decoder_prior(base.prior, ts, split, st, list(myo.ENCODER_CHANNELS),
+                                                jax.random.fold_in(key, 4))
+    dec = make_decoder(personalize.DECODER_ALIASES["attention"], ts.horizon // ts.target_stride, 3,
+                       residual=residual, prior=prior)
     params0 = personalize.seeded(dec.init(jax.random.fold_in(key, 1), np.zeros((ts.window, 21), np.float32)), 1)
     maml = make_maml(mc, decoder_predict(dec))
     params = params0
@@ -491,6 +495,9 @@ def _evaluate(job, robot, model, rec, t0, reps, ticks, plan, adapt_info, adapt_a
     rows = []
     for r in reps:
         m = (t_tick >= r.t0) & (t_tick < r.t1) & np.isfinite(q_enc).all(axis=1)
+        if not m.any() or t_tick[m].max() < r.t1 - 2.0 / job.rate_hz:  # the loop stopped before or during it
+            rows.append({"phase": r.phase, "task": r.task, "rep": r.index, "ran": False})
+            continue
         q_plan = np.rad2deg(plan(t_tick[m])[0])
         hand, sh = hand_all[m], sh_all[m]
         human = np.nan
@@ -498,7 +505,7 @@ def _evaluate(job, robot, model, rec, t0, reps, ticks, plan, adapt_info, adapt_a
             mh = (rec.t >= r.t0) & (rec.t < r.t1)
             human = float(np.sqrt(np.mean(rec.applied[mh] ** 2)))
         row = {
-            "phase": r.phase, "task": r.task, "rep": r.index,
+            "phase": r.phase, "task": r.task, "rep": r.index, "ran": True,
             "rms_emg_mv": float(np.sqrt(np.sum(emg_n[m] * emg_ms[m]) / max(1, np.sum(emg_n[m])))),
             "rms_human_torque_nm": human,
             "rms_exo_torque_nm": float(np.sqrt(np.mean(exo_torque[m] ** 2))),
@@ -544,6 +551,8 @@ def _evaluate(job, robot, model, rec, t0, reps, ticks, plan, adapt_info, adapt_a
 
 def _mean_sd(v) -> str:
     v = np.asarray(v, float)
+    if not len(v):
+        return "–"
     return f"{v.mean():.3g} ± {v.std():.2g}" if len(v) > 1 else f"{v.mean():.3g}"
 
 
@@ -552,11 +561,15 @@ def format_table(summary: dict) -> str:
     repetitions) and Welch's t-test p between them."""
     from scipy import stats
 
-    rows = summary["repetitions"]
+    rows = [r for r in summary["repetitions"] if r["ran"]]  # those the loop finished
     sel = {(t, p): [r for r in rows if (r["task"], r["phase"]) == (t, p)] for t in ("track", "lift")
            for p in ("before", "after")}
+    lines = []
+    if summary["stopped"] != "done":
+        lines += [f"**The loop {summary['stopped']}**: {len(rows)} of {len(summary['repetitions'])} repetitions "
+                  f"ran to their end; the table holds those.", ""]
     head = "| metric | task 1 (track) before | after | p | task 2 (lift) before | after | p |"
-    lines = [head, "|---|---|---|---|---|---|---|"]
+    lines += [head, "|---|---|---|---|---|---|---|"]
     for key, name in METRICS:
         cells = []
         for task in ("track", "lift"):
@@ -572,12 +585,15 @@ def format_table(summary: dict) -> str:
         lines += ["", "Oracle reference (the displayed movement 52 ms ahead, no decoder): the table's upper bound."]
     else:
         j = summary["job"]
-        lines += ["", f"Adaptation: {j['adapt_steps']} {j['adapt_optimizer']} steps at {j['adapt_lr']:g} on "
-                  f"{a['support_windows']} windows of the first task-1 repetition, "
-                  f"{1e3 * a['seconds']:.0f} ms beside the loop; swapped in at {a['swapped_at_s']:.2f} s without "
-                  f"stopping it ({'before' if a['swapped_before_after_phase'] else 'after'} the after-phase began; "
-                  f"meanwhile the longest tick took {a['loop_max_tick_ms']:.0f} ms and "
-                  f"{a['loop_decoder_late_ticks']} ticks had a late decoder)."]
+        how = f"{j['adapt_steps']} {j['adapt_optimizer']} steps at {j['adapt_lr']:g}"
+        if a["swapped_at_s"] is None:
+            lines += ["", f"Adaptation ({how}): not swapped in before the loop stopped."]
+        else:
+            lines += ["", f"Adaptation: {how} on {a['support_windows']} windows of the first task-1 repetition, "
+                      f"{1e3 * a['seconds']:.0f} ms beside the loop; swapped in at {a['swapped_at_s']:.2f} s without "
+                      f"stopping it ({'before' if a['swapped_before_after_phase'] else 'after'} the after-phase "
+                      f"began; meanwhile the longest tick took {a['loop_max_tick_ms']:.0f} ms and "
+                      f"{a['loop_decoder_late_ticks']} ticks had a late decoder)."]
     lines += [f"Loop {summary['ticks']} ticks, period {tp['mean']:.2f} ± {tp['sd']:.2f} ms (max {tp['max']:.1f}); "
               f"plant steps skipped {summary['plant_steps_skipped']}."]
     return "\n".join(lines)
@@ -623,7 +639,7 @@ def _plot(session_path, fig6_path, t0, ticks, plan, reps, summary) -> None:
     fig.savefig(session_path, dpi=90)
     plt.close(fig)
 
-    rows = summary["repetitions"]
+    rows = [r for r in summary["repetitions"] if r["ran"]]
     fig, ax = plt.subplots(1, len(METRICS), figsize=(3.2 * len(METRICS), 3.2))
     for a, (key, name) in zip(ax, METRICS, strict=True):
         for i, task in enumerate(("track", "lift")):

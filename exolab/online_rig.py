@@ -4,7 +4,9 @@
 - the plant: a thread stepping the user's MJX `exo3` once per 2 ms of wall time with the exoskeleton's line
   pressure (from the actuator board) plus the wearer's muscle torque (`myo_online.human_torque` on the
   intended movement `spec.plan`); the wearer holds `spec.load_kg` during the repetitions of the "lift" task;
-- the actuator board and the encoder board (500 Hz) on pty pairs (`bridge.boards.SimulatedBoard`);
+- the actuator board and the encoder board (500 Hz) on pty pairs (`bridge.boards.SimulatedBoard`); the encoder
+  board sends every computed plant step's angles once, in order (`StepSamples`), as a real board samples the
+  joint every 2 ms, also when the plant computes its steps in bursts;
 - a Trigno-shaped base station (`bridge.trigno.SimulatedBase`) serving the wearer's raw EMG (16 sensors,
   the first 9 on the study's muscles) and, on a second port, the three IMUs' gyroscopes (9 channels, deg/s).
 The host process sees only the pty paths and TCP ports (`.ports`), as it would see real devices; its clock
@@ -15,6 +17,7 @@ devices stay open until then, so a host tick that straddles `end_s` still reache
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import multiprocessing as mp
 import threading
@@ -46,6 +49,26 @@ class Record:
     q: np.ndarray  # (T, 3) joint angles, rad
     skipped: int  # 2 ms steps the plant skipped because it fell more than a chunk behind
     overflows: int  # encoder frames lost while the host was not reading
+
+
+class StepSamples:
+    """What a board sampling at the plant's rate reads from a plant that computes its steps in bursts: each
+    computed step's row once, in order (`put` rows (n, k), then one call per sample); the last row again while no
+    new step has been computed. At most `maxlen` rows wait: a board that falls behind loses the oldest."""
+
+    def __init__(self, first: np.ndarray, maxlen: int):
+        self.last = np.asarray(first)
+        self._pending: collections.deque[np.ndarray] = collections.deque(maxlen=maxlen)
+
+    def put(self, rows: np.ndarray) -> None:
+        self._pending.extend(np.asarray(rows))  # deque appends and pops are atomic: no lock with the board thread
+
+    def __call__(self) -> np.ndarray:
+        try:
+            self.last = self._pending.popleft()
+        except IndexError:
+            pass
+        return self.last
 
 
 class _Plant:
@@ -83,7 +106,7 @@ class _Plant:
         self.state = jax.jit(robot.reset_with)(self.models[0.0], jax.random.PRNGKey(spec.seed))
         z = (np.zeros((self.CHUNK, 3), np.float32),) * 2
         self.state, _ = self._chunk(self.models[0.0], self.state, z, z, np.zeros(3, np.float32), 0)  # compile
-        self.q_deg = np.rad2deg(np.asarray(self.state.data.qpos))
+        self.encoder_samples = StepSamples(np.rad2deg(np.asarray(self.state.data.qpos)), maxlen=2 * self.CHUNK)
         self.hist = {k: [] for k in ("t", "applied", "ahead", "q", "gyro")}
         self.lock = threading.Lock()
         self.steps = self.skipped = 0
@@ -91,7 +114,7 @@ class _Plant:
         self.emg_synth = myo_online.EmgSynth(spec.traits, spec.myo_cfg, seed=spec.user["seed"] + 17)
         self.S, self.trigno = S, trigno
         self.actuator = boards.SimulatedBoard("actuator")
-        self.encoders = boards.SimulatedBoard("encoder", lambda: self.q_deg, rate_hz=S.ENCODER_HZ)
+        self.encoders = boards.SimulatedBoard("encoder", self.encoder_samples, rate_hz=S.ENCODER_HZ)
         self.emg_base = trigno.SimulatedBase(self._emg_source, trigno.EMG_CHANNELS, S.EMG_HZ)
         self.aux_base = trigno.SimulatedBase(self._gyro_source, 9, S.IMU_HZ)
 
@@ -121,7 +144,7 @@ class _Plant:
             with self.lock:
                 for key, a in zip(self.hist, out, strict=True):
                     self.hist[key].append(a)
-            self.q_deg = np.rad2deg(out[3][-1])
+            self.encoder_samples.put(np.rad2deg(out[3]))
             self.skipped += due - n
             self.steps += due
 

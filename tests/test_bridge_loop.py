@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from bridge import boards, log, trigno
+from bridge import boards, framing, log, trigno
 from bridge.loop import ControlLoop, LoopConfig
 
 
@@ -164,6 +164,62 @@ def test_features_see_every_stream_and_a_silent_imu_stream_zeroes_the_command(ri
     assert 0 < len(log.read_samples(path)["emg"][1]) <= emg.frames
     for c in (emg, aux, emg_base, aux_base):
         c.close()
+
+
+class _Replay:
+    """A board link or Trigno client that hands the loop prepared input, one list entry per tick."""
+
+    def __init__(self, per_tick, channels=0):
+        self.per_tick, self.channels, self.port = list(per_tick), channels, "replay"
+
+    def receive(self):  # a board link's frames
+        return self.per_tick.pop(0) if self.per_tick else []
+
+    def read(self):  # a stream client's samples
+        return self.per_tick.pop(0) if self.per_tick else np.zeros((0, self.channels), np.float32)
+
+    def send(self, payload, urgent=False):
+        return 0
+
+
+def test_a_streaming_extractor_gets_every_imu_and_encoder_sample_also_in_ticks_without_emg(tmp_path):
+    """The EMG arrives over TCP in bursts, so some ticks bring encoder and IMU frames but no EMG. The loop pushed
+    into the streaming extractor only in ticks with EMG: the other ticks' frames were lost (14 % of the encoder
+    frames in a loaded simulated session), the held encoder ran ahead of its samples and was clipped to the newest
+    one, and on that session's streams the decoder's prior (constant acceleration through 128 samples) missed the
+    angle 80 ms ahead by 5.3° instead of 2.9°. Here EMG comes every other tick, the slower streams every tick:
+    every window equals the offline pipeline's."""
+    from tasks import myo, myo_online
+    from tasks import signals as S
+
+    rng = np.random.default_rng(0)
+    seconds, tick_s = 1.2, 0.01
+    emg = rng.normal(size=(int(seconds * S.EMG_HZ), trigno.EMG_CHANNELS)).astype(np.float32)
+    gyro = np.cumsum(rng.normal(size=(int(seconds * S.IMU_HZ), 9)), 0).astype(np.float32)
+    counts = boards.deg_to_counts(np.cumsum(rng.normal(size=(int(seconds * S.ENCODER_HZ), 3)), 0))
+    enc = np.deg2rad(boards.counts_to_deg(counts))  # what the encoder board's counts read
+    fused, _ = myo.process_repetition(emg[:, :9], gyro, enc)
+    n_ticks = int(seconds / tick_s) - 1
+    upto = lambda k, fs: int((k + 1) * tick_s * fs)  # noqa: E731  samples of a stream at fs by the end of tick k
+    emg_in = [emg[upto(k - 2, S.EMG_HZ) if k else 0: upto(k, S.EMG_HZ)] if k % 2 == 0 else emg[:0]
+              for k in range(n_ticks)]  # in bursts: every other tick, two ticks' worth
+    ahead = lambda k, fs: upto(k, fs) + 1  # noqa: E731  the IMU and encoders: never behind the EMG
+    gyro_in = [gyro[ahead(k - 1, S.IMU_HZ) if k else 0: ahead(k, S.IMU_HZ)] for k in range(n_ticks)]
+    enc_in = [[framing.Frame(j % 256, boards.encoder_payload(counts[j], 2000 * j))
+               for j in range(ahead(k - 1, S.ENCODER_HZ) if k else 0, ahead(k, S.ENCODER_HZ))] for k in range(n_ticks)]
+    features = myo_online.OnlineFeatures(gyro_columns=None)
+    loop = ControlLoop(_Replay([]), _Replay(enc_in), log.LoopLog(tmp_path / "loop.jsonl"),
+                       LoopConfig(emg_channels=tuple(range(9)), max_unacked=10**6),
+                       emg=_Replay(emg_in, trigno.EMG_CHANNELS), aux=_Replay(gyro_in, 9), features=features)
+    windows = 0
+    for k in range(n_ticks):
+        loop.step()
+        i1 = upto(k, S.EMG_HZ) if k % 2 == 0 else upto(k - 1, S.EMG_HZ)  # EMG samples delivered so far
+        if i1 >= 481:
+            np.testing.assert_allclose(loop._window, fused[i1 - 481: i1], rtol=1e-5, atol=1e-6)
+            windows += 1
+    assert windows > 50 and features.n == upto((n_ticks - 1) // 2 * 2, S.EMG_HZ)  # every EMG sample too
+    loop.log.close()
 
 
 def test_decoder_window_mismatch_is_refused(rig):

@@ -11,8 +11,9 @@ import pytest
 
 from bridge import boards, log
 from exolab import bridge_personalize as BP
-from tasks import myo, myo_online
+from tasks import myo, myo_cache, myo_online
 from tasks import signals as S
+from tasks.taskset import stats
 
 
 @pytest.fixture(scope="module")
@@ -215,6 +216,32 @@ def test_online_personalisation_runs_through_the_bridge_and_swaps_parameters_wit
     assert "task 1 (track) before" in (out / "summary.md").read_text()
 
 
+def test_a_session_the_loop_stopped_partway_still_writes_its_summary(tmp_path, user, monkeypatch):
+    """A loop stopped by a fault (here: an AckLost after its first 3.2 s, injected by cutting the session's ticks
+    there) left the later repetitions without ticks; the evaluation then failed on an empty array and wrote
+    nothing. Now the unfinished repetitions are marked, the table holds those that ran, and it says why."""
+    session = BP._session
+
+    def stopped_early(*args, **kw):
+        ticks, adapt_info, _ = session(*args, **kw)
+        t0 = ticks[0]["t"]
+        cut = [r for r in ticks if r["t"] - t0 < 3.2]  # the first repetition ends at 2.5 s
+        return cut, {}, "stopped: AckLost: 11 commands unacknowledged (injected)"
+
+    monkeypatch.setattr(BP, "_session", stopped_early)
+    job = BP.OnlineJob(reps_task1=1, reps_task2=1, move_s=0.6, rest_s=0.35, hold_s=0.4, settle_s=0.2,
+                       adapt_rest_s=1.0, support_windows=16, max_unacked=100)
+    out = tmp_path / "stopped"
+    s = BP.run(job, out, mm=_untrained_meta_model(user), log_fn=lambda *a: None)
+    assert s["stopped"].startswith("stopped: AckLost")
+    ran = [r["ran"] for r in s["repetitions"]]
+    assert ran[0] and not any(ran[1:]), ran  # only the first repetition ended before the stop
+    text = (out / "summary.md").read_text()
+    assert "**The loop stopped: AckLost" in text and "1 of 4 repetitions" in text and "not swapped in" in text
+    for name in ("summary.json", "repetitions.csv", "session.png", "figure6.png"):
+        assert (out / name).exists(), name
+
+
 @pytest.mark.slow  # ~60 s: the same session as above, but the host is given the devices as a real rig's
 def test_the_real_rig_path_talks_to_devices_it_did_not_start(tmp_path, user):
     from exolab.online_rig import RigProcess, RigSpec
@@ -241,3 +268,35 @@ def test_the_real_rig_path_talks_to_devices_it_did_not_start(tmp_path, user):
     assert all(np.isnan(r["rms_human_torque_nm"]) for r in rows)  # no real rig measures the wearer's torque
     assert all(r["rms_emg_mv"] > 0.01 and np.isfinite(r["trajectory_mse_deg2"]) for r in rows)
     assert s["plant_steps_skipped"] is None
+
+
+def test_the_online_meta_decoder_is_the_main_jobs_decoder(tmp_path):
+    """The online rig's decoder predicted absolute angles where `exolab personalize`'s predicts a correction to the
+    encoders' extrapolation (tuned on the training users): online it was worse than holding the last reading."""
+    from exolab import personalize
+
+    mm = BP.meta_model(BP.OnlineJob(small_data=True, oracle=True), tmp_path)  # oracle: no meta-training
+    desc = mm["dec"].describe()
+    assert desc["residual"] == list(myo.ENCODER_CHANNELS)
+    ds = myo_cache.dataset(mm["myo_cfg"], jax.random.PRNGKey(0))
+    split = myo.scenario_split(ds, "new_users_new_movements", seed=0)
+    st = stats(ds.tasks, split["train_tasks"], split["train_shots"])
+    _, prior = personalize.decoder_prior("auto", ds.tasks, split, st, list(myo.ENCODER_CHANNELS),
+                                         jax.random.fold_in(jax.random.PRNGKey(0), 4))
+    assert desc["prior"] == [prior[0], prior[1], list(prior[2])] and prior[0] in ("velocity", "acceleration")
+
+
+def test_the_rigs_encoder_board_sends_every_computed_plant_step_once_in_order():
+    """The plant computes its 2 ms steps in bursts (up to a chunk per call); a board that read only the newest
+    angles would send a staircase (the same reading for a whole burst) that no real 500 Hz encoder produces."""
+    from exolab.online_rig import StepSamples
+
+    s = StepSamples(np.zeros(3), maxlen=8)
+    assert np.array_equal(s(), np.zeros(3))  # nothing computed yet: the start posture
+    burst = np.arange(15, dtype=float).reshape(5, 3)
+    s.put(burst)
+    got = np.stack([s() for _ in range(7)])
+    assert np.array_equal(got[:5], burst)  # every step once, in order
+    assert np.array_equal(got[5:], burst[[-1, -1]])  # then the newest again while the plant is behind
+    s.put(np.arange(30, dtype=float).reshape(10, 3))  # a board that fell behind loses the oldest rows only
+    assert np.array_equal(s(), np.arange(6, 9, dtype=float))
