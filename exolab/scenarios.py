@@ -176,8 +176,9 @@ def _differences(saved: dict, now: dict, prefix: str = "") -> str:
 
 
 def _ms(v) -> str:
+    """Mean ± SD (numpy's std) to 4 and 2 significant figures: the MSEs span 1e-5 to 1."""
     a = np.asarray(v, float)
-    return f"{a.mean():.4f} ± {a.std():.4f}"
+    return f"{a.mean():.4g} ± {a.std():.2g}"
 
 
 def baseline_table(results: dict) -> str:

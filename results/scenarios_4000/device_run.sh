@@ -1,9 +1,10 @@
 #!/bin/bash
 # Issue 38 part 3 on the workplace's device (the `run` tool): the two MAML variants of criterion.md, one after the
-# other on one GPU, each resumable. Not run yet (no device machine started in the session that wrote it).
+# other on one GPU, each resumable. v1 has run (v1/, two calls: 508 s cut at its limit, then 345 s from the checkpoint).
 #   usage, in the repo root there: bash results/scenarios_4000/device_run.sh <seconds for the jobs, e.g. 540>
-#   carry: .whl (the wheels the device lacks: tyro docstring-parser typeguard mujoco mujoco-core mujoco-mjx trimesh
-#          glfw PyOpenGL at pyproject's pins), .snap (optional: `git archive HEAD exolab learners tasks mjx_models
+#   carry: .whl (the wheels the device lacks: tyro docstring-parser typeguard mujoco mujoco-core mujoco-studio
+#          mujoco-mjx myo-sim trimesh glfw PyOpenGL at pyproject's pins, 47 MB; .whl + .runs + the tree must stay
+#          under the tool's 64 MiB, so keep only the newest checkpoint of each learner in .runs/*.tgz), .snap (optional: `git archive HEAD exolab learners tasks mjx_models
 #          bridge pyproject.toml | tar -x -C .snap`, the code as committed, away from uncommitted edits) and .runs
 #          (v1.tgz / v2.tgz of an earlier call, to resume on a fresh machine)
 #   it writes $OUT/gpu.txt, v*.log, status.txt and v*.tgz (each run's folder: table.md, results.json,
