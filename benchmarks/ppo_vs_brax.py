@@ -31,6 +31,7 @@ import csv
 import dataclasses
 import functools
 import json
+import os
 import pathlib
 import platform
 import time
@@ -127,7 +128,7 @@ def run_ours(env_name: str, hp: dict, backend: str, seeds: int, steps: int, num_
 
         return jax.vmap(one)(ts.params, ts.obs_stats)  # (seeds, eval_envs)
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     init = jax.jit(jax.vmap(ppo.init))
     chunk = jax.jit(jax.vmap(lambda ts: ppo.iterate(ts, per_eval)[0]))
     ev = jax.jit(evaluate)
@@ -138,6 +139,7 @@ def run_ours(env_name: str, hp: dict, backend: str, seeds: int, steps: int, num_
     def record(n_updates):
         r = np.asarray(ev(ts, jax.random.fold_in(key, n_updates))).mean(1)
         curve.append({"env_steps": n_updates * steps_per_update(hp), "wall_s": time.perf_counter() - t0,
+                      "cpu_s": time.process_time() - c0, "load1": os.getloadavg()[0],
                       "returns": r.tolist()})
         log(f"  ours {curve[-1]['env_steps']:>10,} steps {curve[-1]['wall_s']:7.1f} s  return "
             f"{r.mean():8.1f} ± {r.std():6.1f}")
@@ -167,11 +169,12 @@ def run_brax(env_name: str, hp: dict, backend: str, seeds: int, steps: int, num_
     t_start = time.perf_counter()
     for seed in range(seeds):
         env = make_env(env_name, backend)
-        curve, t0 = [], time.perf_counter()
+        curve, t0, c0 = [], time.perf_counter(), time.process_time()
         last = {}
 
-        def progress(step, metrics, curve=curve, t0=t0, last=last, seed=seed):
-            curve.append((int(step), time.perf_counter() - t0, float(metrics["eval/episode_reward"])))
+        def progress(step, metrics, curve=curve, t0=t0, c0=c0, last=last, seed=seed):
+            curve.append((int(step), time.perf_counter() - t0, float(metrics["eval/episode_reward"]),
+                          time.process_time() - c0, os.getloadavg()[0]))
             last.update(metrics)
             log(f"  brax seed {seed} {int(step):>10,} steps {curve[-1][1]:7.1f} s  return {curve[-1][2]:8.1f}")
 
@@ -192,7 +195,8 @@ def run_brax(env_name: str, hp: dict, backend: str, seeds: int, steps: int, num_
     offsets = np.cumsum([0.0] + [c[-1][1] for c in curves[:-1]])
     rows = [{"env_steps": curves[0][i][0], "wall_s": float(np.mean([c[i][1] for c in curves])),
              "wall_s_sequential": float(offsets[-1] + curves[-1][i][1]),
-             "returns": [c[i][2] for c in curves]} for i in range(len(curves[0]))]
+             "returns": [c[i][2] for c in curves], "cpu_s": float(np.sum([c[i][3] for c in curves])),
+             "load1": float(np.mean([c[i][4] for c in curves]))} for i in range(len(curves[0]))]
     return {"curve": rows, "sps_per_seed": float(np.nanmean(sps)), "sps_all_seeds": float(np.nanmean(sps)),
             "total_wall_s": time.perf_counter() - t_start}
 
@@ -207,14 +211,28 @@ def first_reach(curve: list[dict], threshold: float) -> list[tuple[int, float] |
     return out
 
 
-def summarise(env_name: str, res: dict, tol: float) -> list[dict]:
-    brax_final = np.asarray(res["brax"]["curve"][-1]["returns"]) if "brax" in res else None
-    threshold = None if brax_final is None else (1 - tol) * float(brax_final.mean())
+def threshold_of(brax_curve: list[dict], tol: float) -> float:
+    """(1 − tol) of the way from Brax's mean return before training to its final mean return: 0.95 of Brax's gain
+    (for inverted_pendulum 24.2 -> 1000: 951.2), defined whatever the sign of the returns (reacher's are < 0)."""
+    start, final = (float(np.mean(brax_curve[i]["returns"])) for i in (0, -1))
+    return start + (1 - tol) * (final - start)
+
+
+def summarise(env_name: str, res: dict, tol: float, threshold: float | None = None) -> list[dict]:
+    if threshold is None and "brax" in res:
+        threshold = threshold_of(res["brax"]["curve"], tol)
     rows = []
     for who, r in res.items():
         final = np.asarray(r["curve"][-1]["returns"])
         row = {"env": env_name, "trainer": who, "final_mean": float(final.mean()), "final_sd": float(final.std()),
                "sps_per_seed": r["sps_per_seed"], "sps_all_seeds": r["sps_all_seeds"], "threshold": threshold}
+        c = r["curve"]
+        if len(c) > 2 and "cpu_s" in c[1]:
+            # all seeds' env steps (training, with the evaluations between) per second of this process's CPU time,
+            # from the second evaluation on (compilation excluded): less sensitive to other jobs than wall time
+            row["steps_per_cpu_s"] = len(final) * (c[-1]["env_steps"] - c[1]["env_steps"]) / (c[-1]["cpu_s"]
+                                                                                             - c[1]["cpu_s"])
+            row["load1_mean"] = float(np.mean([x["load1"] for x in c[1:]]))
         if threshold is not None:
             hits = first_reach(r["curve"], threshold)
             row["reached"] = sum(h is not None for h in hits)
@@ -231,19 +249,26 @@ def summarise(env_name: str, res: dict, tol: float) -> list[dict]:
                                         if x.get("steps_to_threshold_mean") and b.get("steps_to_threshold_mean")
                                         and x["reached"] == x["seeds"] else None)
             x["sps_ratio_vs_brax"] = x["sps_all_seeds"] / b["sps_per_seed"]
+            if "steps_per_cpu_s" in x and "steps_per_cpu_s" in b:
+                x["cpu_ratio_vs_brax"] = x["steps_per_cpu_s"] / b["steps_per_cpu_s"]
     return rows
 
 
 def fmt_table(rows: list[dict]) -> str:
-    out = ["| env | trainer | final return (mean ± SD) | seeds reaching thr | env steps to thr (mean) | "
-           "wall s to thr | steps ratio vs brax | train env-steps/s (all seeds) | sps ratio vs brax |",
-           "|---|---|---|---|---|---|---|---|---|"]
+    out = ["| env | trainer | final return (mean ± SD) | threshold | seeds reaching thr | env steps to thr, per seed | "
+           "mean | wall s to thr | steps ratio vs brax | train env-steps/s (all seeds) | sps ratio vs brax | "
+           "env steps per CPU-s (train + eval) | ratio vs brax | load avg |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for x in rows:
         f = lambda v, p="{:,.0f}": "—" if v is None else p.format(v)
+        per_seed = " / ".join("never" if v is None else f"{v:,}" for v in x.get("steps_to_threshold") or []) or "—"
         out.append(f"| {x['env']} | {x['trainer']} | {x['final_mean']:.1f} ± {x['final_sd']:.1f} | "
-                   f"{x.get('reached', '—')}/{x.get('seeds', '—')} | {f(x.get('steps_to_threshold_mean'))} | "
+                   f"{f(x.get('threshold'), '{:.1f}')} | {x.get('reached', '—')}/{x.get('seeds', '—')} | {per_seed} | "
+                   f"{f(x.get('steps_to_threshold_mean'))} | "
                    f"{f(x.get('wall_to_threshold_mean'), '{:.0f}')} | {f(x.get('steps_ratio_vs_brax'), '{:.2f}')} | "
-                   f"{x['sps_all_seeds']:,.0f} | {f(x.get('sps_ratio_vs_brax'), '{:.2f}')} |")
+                   f"{x['sps_all_seeds']:,.0f} | {f(x.get('sps_ratio_vs_brax'), '{:.2f}')} | "
+                   f"{f(x.get('steps_per_cpu_s'))} | {f(x.get('cpu_ratio_vs_brax'), '{:.2f}')} | "
+                   f"{f(x.get('load1_mean'), '{:.1f}')} |")
     return "\n".join(out)
 
 
@@ -272,10 +297,36 @@ def plot(all_res: dict, out: pathlib.Path) -> pathlib.Path:
     return path
 
 
+def write_summary(out: pathlib.Path, header: str, rows: list[dict]) -> str:
+    with open(out / "summary.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=sorted({k for r in rows for k in r}))
+        w.writeheader()
+        w.writerows(rows)
+    table = fmt_table(rows)
+    (out / "summary.md").write_text(f"{header}\n\n{table}\n")
+    return table
+
+
+def resummarise(out: pathlib.Path, tol: float, threshold: float | None = None) -> None:
+    """Recompute summary.md/csv, results.json's summary and the plot from the curves stored in out/results.json."""
+    data = json.loads((out / "results.json").read_text())
+    for res in data["results"].values():
+        if "brax" in res and "total_wall_s" not in res["brax"]:  # the `brax` preset of ours, before it was relabelled
+            res["brax_gae"] = res.pop("brax")
+    data["summary"] = [r for env_name, res in data["results"].items() for r in summarise(env_name, res, tol, threshold)]
+    (out / "results.json").write_text(json.dumps(data, indent=1, default=str))
+    print(write_summary(out, data["header"], data["summary"]))
+    print(f"plot: {plot(data['results'], out)}")
+
+
 def parse_variant(spec: str) -> tuple[str, dict]:
+    """(row label, PPOConfig overrides). The label "brax" is kept for Brax's own trainer: the `brax` preset of ours
+    is labelled "brax_gae"."""
     name, _, rest = spec.partition(":")
     if name in PRESETS and not rest:
-        return name, dict(PRESETS[name])
+        return ("brax_gae" if name == "brax" else name), dict(PRESETS[name])
+    if name == "brax":
+        raise SystemExit("--variant brax:... : the label brax is Brax's trainer's; name the variant otherwise")
     over = {}
     for item in filter(None, rest.split(",")):
         k, _, v = item.partition("=")
@@ -302,9 +353,22 @@ def main() -> None:
     p.add_argument("--variant", action="append", default=[], metavar="NAME[:key=value,...]",
                    help="a variant of ours (repeatable); default: ours")
     p.add_argument("--no-brax", action="store_true")
-    p.add_argument("--tol", type=float, default=0.05, help="threshold = (1 − tol) × Brax's final mean return")
+    p.add_argument("--tol", type=float, default=0.05,
+                   help="threshold: (1 − tol) of the way from Brax's mean return before training to its final one")
+    p.add_argument("--threshold", type=float, default=None,
+                   help="the return to reach, instead of one from Brax's curve (e.g. with --no-brax)")
+    p.add_argument("--compile-cache", type=pathlib.Path, default=None,
+                   help="JAX persistent compilation cache (Brax's trainer compiles each seed anew; with a cache its "
+                        "later seeds reuse the first's programs; wall times to threshold include less compilation)")
+    p.add_argument("--resummarise", action="store_true",
+                   help="no training: recompute the table from --out/results.json (its stored curves)")
     p.add_argument("--out", type=pathlib.Path, required=True)
     a = p.parse_args()
+    if a.resummarise:
+        return resummarise(a.out, a.tol, a.threshold)
+    if a.compile_cache is not None:
+        jax.config.update("jax_compilation_cache_dir", str(a.compile_cache))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     a.out.mkdir(parents=True, exist_ok=True)
     logf = open(a.out / "log.txt", "a")
 
@@ -338,15 +402,13 @@ def main() -> None:
             log(" brax ppo.train")
             res["brax"] = run_brax(env_name, hp, a.backend, a.seeds, steps, a.num_evals, a.eval_envs, log)
         all_res[env_name] = res
-        rows += summarise(env_name, res, a.tol)
-        (a.out / "results.json").write_text(json.dumps({"header": header, "variants": dict(variants),
-                                                        "results": all_res, "summary": rows}, indent=1, default=str))
-    with open(a.out / "summary.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=sorted({k for r in rows for k in r}))
-        w.writeheader()
-        w.writerows(rows)
-    table = fmt_table(rows)
-    (a.out / "summary.md").write_text(f"{header}\n\n{table}\n")
+        for summary in (rows, rows + summarise(env_name, res, a.tol, a.threshold)):
+            # the curves first, so that --resummarise can rebuild the table whatever happens next
+            (a.out / "results.json").write_text(json.dumps(
+                {"header": header, "variants": dict(variants), "results": all_res, "summary": summary}, indent=1,
+                default=str))
+        rows = summary
+    table = write_summary(a.out, header, rows)
     log("\n" + table)
     log(f"plot: {plot(all_res, a.out)}")
 

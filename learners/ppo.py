@@ -12,14 +12,15 @@ Episodes end where the environment says (`state.done`); finished environments re
 drawn once per iteration (`reset_every_step=False`: one `reset` per environment per rollout, so a second ending
 within one rollout reuses that state, as Brax's `AutoResetWrapper` always does) or at every step (the earlier
 behaviour, a `reset` of every environment at every step).
-Time-limit endings (`info["truncation"]`) are bootstrapped with V of the final observation (`truncation=
-"bootstrap"`) or masked out of the loss as Brax's `compute_gae` does (`"mask"`).
+Time-limit endings (`info["truncation"]`) are masked out of the loss as Brax's `compute_gae` does (`truncation=
+"mask"`, the default: the truncated step's δ and advantage are 0 and the accumulation is cut) or bootstrapped with
+V of the final observation (`"bootstrap"`, the earlier behaviour, kept by `LEGACY` and Q-PPO's Table V settings).
 
 The defaults follow Brax's `ppo.train` / `ppo/losses.py` (0.14.2) in the algorithm's choices (docs/ppo_vs_brax.md
 lists every difference and what was measured): a tanh-squashed normal with a state-dependent softplus std,
 no value clipping, no gradient clipping, a constant learning rate, Adam's eps 1e-8, GAE over `unroll_length`
-segments recomputed with the current critic in every minibatch. `LEGACY` holds the earlier (purejaxrl-style)
-behaviour, which the published S3/S4 results were produced with.
+segments recomputed with the current critic in every minibatch, time-limit endings masked. `LEGACY` holds the
+earlier (purejaxrl-style) behaviour, which the published S3/S4 results were produced with.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ class PPOConfig:
     unroll_length: int | None = None  # GAE segments of this many steps (must divide num_steps); None: num_steps
     recompute_gae: bool = True  # GAE with the current critic in every minibatch (Brax) instead of once per rollout
     reset_every_step: bool = False  # draw fresh reset states at every step instead of once per rollout
-    truncation: str = "bootstrap"  # time limits: "bootstrap" with V(final obs), or "mask" (Brax's default)
+    truncation: str = "mask"  # time limits: "mask" the truncated step (Brax), or "bootstrap" with V(final obs)
     advantage: str = "gae"  # "gae": A = Σ(γλ)^l δ; "brax": A = r + γ v_λ(s') − V(s) (Brax's compute_gae)
 
     @property
@@ -105,7 +106,7 @@ class PPOConfig:
 # The earlier behaviour (purejaxrl-style), kept for the published S3/S4 results: `legacy_config(...)`.
 LEGACY: dict = dict(clip_value=True, max_grad_norm=0.5, anneal_lr=True, adam_eps=1e-5, obs_stats_first=False,
                     obs_clip=10.0, weight_init="orthogonal", distribution="normal", recompute_gae=False,
-                    reset_every_step=True)
+                    reset_every_step=True, truncation="bootstrap")
 
 # Brax 0.14.2 `ppo.train`'s own choices beyond the shared hyper-parameters: what `train` does by default.
 BRAX: dict = dict(clip_eps=0.3, truncation="mask", advantage="brax", actor_hidden=(32,) * 4,

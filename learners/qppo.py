@@ -67,7 +67,8 @@ THESIS_PPO: dict = dict(
     clip_eps=0.1, clip_eps_final=0.0,  # 0.1 then decreasing linearly (to 0)
     target_kl=100.0, target_kl_final=0.0,  # KL early stop: from 100, decreasing linearly (to 0)
     ent_coef=0.0, actor_hidden=(256, 256, 256), critic_hidden=(256, 256, 256), activation="tanh",
-    weight_init="orthogonal", distribution="normal", max_grad_norm=None, obs_stats_first=False, obs_clip=10.0)
+    weight_init="orthogonal", distribution="normal", max_grad_norm=None, obs_stats_first=False, obs_clip=10.0,
+    truncation="bootstrap")  # time limits bootstrapped, as when the published results were made
 
 # the PPO settings of the earlier variant (`legacy_config`)
 LEGACY_PPO: dict = dict(

@@ -125,9 +125,10 @@ def _critic_mean(cfg):
 
 
 def test_critic_reaches_large_returns_without_value_and_gradient_clipping():
-    """With Brax's reward scaling 10 and γ = 0.97 the values are 10 / 0.03 ≈ 333 (time limits bootstrapped, no time
-    in the observation). Value clipping at ±clip_eps around the rollout's values and a 0.5 gradient-norm clip (the
-    earlier defaults) hold the critic far below that, which starves the policy gradient of a baseline."""
+    """With Brax's reward scaling 10 and γ = 0.97 the values are 10 / 0.03 ≈ 333 (no time in the observation; time
+    limits masked by the new defaults, bootstrapped by the earlier ones). Value clipping at ±clip_eps around the
+    rollout's values and a 0.5 gradient-norm clip (the earlier defaults) hold the critic far below that, which
+    starves the policy gradient of a baseline."""
     kw = dict(num_envs=8, num_steps=20, total_timesteps=8 * 20 * 12, num_minibatches=4, update_epochs=4,
               gamma=0.97, reward_scale=10.0, lr=1e-2, unroll_length=5)
     assert PPOConfig().clip_value is False and PPOConfig().max_grad_norm is None
@@ -136,3 +137,35 @@ def test_critic_reaches_large_returns_without_value_and_gradient_clipping():
     assert new > 100.0, new  # 131 when written
     assert old < 50.0, old  # 23 when written: the earlier behaviour, kept by name (LEGACY) for published results
     assert LEGACY["clip_value"] and LEGACY["max_grad_norm"] == 0.5
+
+
+def test_time_limits_are_masked_by_default_as_brax():
+    """Brax's `compute_gae` masks a time-limit ending (bootstrap_on_timeout=False): the truncated step carries no
+    δ and no advantage and cuts the accumulation, and its reward is not topped up with γ V(final obs). On reacher
+    (every episode ends at its time limit) the earlier bootstrapping learned slower (docs/ppo_vs_brax.md); the
+    earlier behaviour stays by name for the published results."""
+    assert PPOConfig().truncation == "mask" and LEGACY["truncation"] == "bootstrap"
+    from learners.qppo import thesis_ppo
+
+    assert thesis_ppo().truncation == "bootstrap"  # Q-PPO's Table V settings keep the published behaviour
+    kw = dict(num_envs=2, num_steps=150, total_timesteps=300, num_minibatches=2, unroll_length=50, gamma=0.97,
+              reward_scale=10.0)
+    for cfg in (PPOConfig(**kw), PPOConfig(**kw, truncation="bootstrap")):
+        ppo = make_train(cfg, _Alive())
+        ts = ppo.init(jax.random.PRNGKey(0))
+        _, traj = ppo.rollout(ts, ppo.hparams)
+        seg = ppo.segments(traj)
+        trunc = np.asarray(traj["truncation"])
+        assert trunc.sum() == 2  # one time-limit ending per environment, at step 100
+        if cfg.truncation == "mask":
+            np.testing.assert_array_equal(traj["reward"], traj["raw_reward"])  # no γ V(final obs) added
+            assert float(seg["truncation"].sum()) == 2 and float(seg["termination"].sum()) == 0
+            values = ppo.critic.apply(ts.params["critic"], ppo._normalize(ts.obs_stats, seg["obs"]))  # (S, L)
+            sw = lambda x: jnp.swapaxes(x, 0, 1)
+            _, adv = segment_gae(sw(seg["truncation"]), sw(seg["termination"]), sw(seg["reward"]), sw(values),
+                                 jnp.zeros(values.shape[0]), 0.97, 0.95)
+            assert np.all(np.asarray(sw(adv))[np.asarray(seg["truncation"]) > 0] == 0.0)
+        else:  # the earlier behaviour: the truncated step's reward carries γ V(final obs) and ends the episode
+            boot = np.asarray(traj["reward"] - traj["raw_reward"])
+            assert np.all(boot[trunc == 0] == 0) and np.all(boot[trunc > 0] != 0)
+            assert float(seg["truncation"].sum()) == 0 and float(seg["termination"].sum()) == 2
