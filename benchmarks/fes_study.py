@@ -7,7 +7,8 @@ each seed's mean over its 10 repetitions (settling and smoothness over the settl
 settled of all), the study's Table 1 beside it, the spasm test, the second subject and the learned arm model's
 open-loop error. Writes OUT/summary.md and OUT/results.json.
 
-    python benchmarks/fes_study.py --out results/rl_fes_study --seeds 3
+    python benchmarks/fes_study.py --out results/rl_fes_study --seeds 3                    # legacy PPO
+    python benchmarks/fes_study.py --out results/rl_fes_study_current --seeds 3 --ppo-variant current
 """
 
 from __future__ import annotations
@@ -30,11 +31,11 @@ ARMS = {"model": "learned arm model (the study's protocol)", "mjx": "MJX arm its
 MEASURES = ("abs_error_deg", "settling_s", "smoothness", "hold_biceps_us", "hold_triceps_us")
 
 
-def run(arm: str, seed: int, out: pathlib.Path) -> dict:
+def run(arm: str, seed: int, out: pathlib.Path, variant: str | None = None) -> dict:
     d = out / arm / f"seed{seed}"
     if not (d / "results.json").is_file():
         subprocess.run([sys.executable, "-m", "exolab.cli", "rl", "--env", "fes", "--fes-arm", arm, "--seed",
-                        str(seed), "--out", str(d)], check=True)
+                        str(seed), "--out", str(d), *(["--ppo-variant", variant] if variant else [])], check=True)
         shutil.rmtree(d / "checkpoints", ignore_errors=True)
     r = json.loads((d / "results.json").read_text())
     plot_results(r, d)  # the figures from the stored results, with today's plotting code
@@ -83,10 +84,12 @@ def main() -> None:
     ap.add_argument("--out", default="runs/rl_fes_study")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--arms", default="model,mjx")
+    ap.add_argument("--ppo-variant", choices=("current", "legacy"), default=None,
+                    help="PPO's algorithm (exolab rl --ppo-variant; default: the environment's)")
     args = ap.parse_args()
     out = pathlib.Path(args.out)
     seeds = list(range(args.seeds))
-    runs = {arm: [run(arm, s, out) for s in seeds] for arm in args.arms.split(",")}
+    runs = {arm: [run(arm, s, out, args.ppo_variant) for s in seeds] for arm in args.arms.split(",")}
     agg = {arm: per_seed(rs) for arm, rs in runs.items()}
     transfer = {arm: per_seed(rs, "second_subject") for arm, rs in runs.items()}
     spasm = {arm: {k: [r["evaluation"]["spasm"][k] for r in rs] for k in ("peak_deviation_deg", "angle_2s_after_deg",
@@ -96,8 +99,9 @@ def main() -> None:
     wall = {arm: [r["train_wall_s"] for r in rs] for arm, rs in runs.items()}
     r0 = next(iter(runs.values()))[0]
     ms = lambda v: f"{np.mean(v):.2f} ± {np.std(v):.2f}"  # noqa: E731
-    lines = [f"# The FES study's protocol: PPO, {r0['env_steps']:,} env-steps (750 episodes of 60 steps), seeds "
-             f"{seeds}", "",
+    variant = r0.get("ppo_variant") or "legacy"  # runs older than the variants were made with LEGACY
+    lines = [f"# The FES study's protocol: PPO ({variant}), {r0['env_steps']:,} env-steps (750 episodes of 60 "
+             f"steps), seeds {seeds}", "",
              "Evaluated on the MJX arm, 10 repetitions per target from 120° ± 2°; mean ± SD over seeds of each "
              f"seed's mean; t_set within ±{r0['evaluation']['settling_band_deg']:g}° to the end of the 3 s trial, sm "
              "over [0, t_set], e_abs the final error.", ""] + table(agg)

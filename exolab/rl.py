@@ -39,27 +39,40 @@ ENV_CHOICES = ("cartpole", "mountaincar", "fes", "lap_reach", "lap_reach_shaped"
 LAP_ENVS = ("lap_reach", "lap_reach_shaped")
 CAR_ENVS = ("car_nav", "car_nav_shaped")
 
-# The published S3/S4 results were produced with the earlier PPO behaviour (`learners.ppo.LEGACY`); they keep it
-# until they are rerun with the Brax-matching defaults (docs/ppo_vs_brax.md).
-DEFAULTS: dict[str, PPOConfig] = {
-    "cartpole": legacy_config(num_envs=4, num_steps=128, total_timesteps=300_000),
-    "mountaincar": legacy_config(num_envs=16, num_steps=128, total_timesteps=1_000_000, ent_coef=0.01),
+# Each environment's PPO hyper-parameters; the algorithm's own choices come from `PPOConfig()` (Brax-matching,
+# docs/ppo_vs_brax.md: "current") or from the earlier behaviour `learners.ppo.LEGACY` ("legacy").
+ENV_PPO: dict[str, dict] = {
+    "cartpole": dict(num_envs=4, num_steps=128, total_timesteps=300_000),
+    "mountaincar": dict(num_envs=16, num_steps=128, total_timesteps=1_000_000, ent_coef=0.01),
     # the study's budget and policy: 750 iterations of one 60-step episode (45,000 steps); 2×10 tanh units with a
     # tanh output layer as the mean of a Gaussian (rllab's GaussianMLPPolicy), γ = 0.99
-    "fes": legacy_config(num_envs=1, num_steps=60, total_timesteps=45_000, lr=1e-3, actor_hidden=(10, 10),
-                         ent_coef=0.0, update_epochs=10, num_minibatches=1, clip_value=False, init_log_std=-0.5,
-                         distribution="tanh_mean"),
-    "lap_reach": legacy_config(num_envs=256, num_steps=128, total_timesteps=5_000_000, lr=3e-4, ent_coef=0.0,
-                               update_epochs=4, num_minibatches=8, clip_value=False, reward_scale=0.05,
-                               gamma=0.99, actor_hidden=(256, 256), critic_hidden=(256, 256)),
-    "car_nav": legacy_config(num_envs=256, num_steps=64, total_timesteps=5_000_000, lr=3e-4, ent_coef=0.0,
-                             num_minibatches=8, clip_value=False, reward_scale=0.1, actor_hidden=(256, 256),
-                             critic_hidden=(256, 256)),
+    "fes": dict(num_envs=1, num_steps=60, total_timesteps=45_000, lr=1e-3, actor_hidden=(10, 10), ent_coef=0.0,
+                update_epochs=10, num_minibatches=1, clip_value=False, init_log_std=-0.5, distribution="tanh_mean"),
+    "lap_reach": dict(num_envs=256, num_steps=128, total_timesteps=5_000_000, lr=3e-4, ent_coef=0.0,
+                      update_epochs=4, num_minibatches=8, clip_value=False, reward_scale=0.05, gamma=0.99,
+                      actor_hidden=(256, 256), critic_hidden=(256, 256)),
+    "car_nav": dict(num_envs=256, num_steps=64, total_timesteps=5_000_000, lr=3e-4, ent_coef=0.0, num_minibatches=8,
+                    clip_value=False, reward_scale=0.1, actor_hidden=(256, 256), critic_hidden=(256, 256)),
 }
 # the shaped variants train with the settings their recorded results used; the thesis's environments take the same
 # settings (not tuned for them)
-DEFAULTS["lap_reach_shaped"] = DEFAULTS["lap_reach"]
-DEFAULTS["car_nav_shaped"] = DEFAULTS["car_nav"]
+ENV_PPO["lap_reach_shaped"] = ENV_PPO["lap_reach"]
+ENV_PPO["car_nav_shaped"] = ENV_PPO["car_nav"]
+# the algorithm each environment trains with by default: the recorded results were made with LEGACY, and an
+# environment keeps it until its results are rerun with the current PPO
+DEFAULT_VARIANT: dict[str, str] = {env: "legacy" for env in ENV_PPO}
+
+
+def ppo_defaults(env: str, variant: str | None = None) -> PPOConfig:
+    """`env`'s PPO config with the algorithm of `variant` ("current": `PPOConfig()`'s, "legacy": `LEGACY`'s;
+    None: the environment's default, `DEFAULT_VARIANT`)."""
+    variant = variant or DEFAULT_VARIANT[env]
+    if variant not in ("current", "legacy"):
+        raise ValueError(f"ppo_variant must be 'current' or 'legacy', got {variant!r}")
+    return (PPOConfig if variant == "current" else legacy_config)(**ENV_PPO[env])
+
+
+DEFAULTS: dict[str, PPOConfig] = {env: ppo_defaults(env) for env in ENV_PPO}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +84,7 @@ class RLRun:
     algo: str = "ppo"  # or "qppo"
     devices: int | None = None  # split the environments over this many devices (PPO); None: one device
     qppo_variant: str = "thesis"  # Q-PPO: "thesis" (Table V, `learners.qppo.QPPOConfig()`) or "legacy"
+    ppo_variant: str | None = None  # PPO's algorithm: "current", "legacy" or None (the environment's default)
 
 
 def config_for(env: str, **overrides) -> RLRun:
@@ -78,7 +92,7 @@ def config_for(env: str, **overrides) -> RLRun:
     if env not in DEFAULTS:
         raise ValueError(f"unknown environment {env!r}; choose one of {', '.join(ENV_CHOICES)}")
     ppo_fields = {f.name for f in dataclasses.fields(PPOConfig)}
-    bad = set(overrides) - ppo_fields - {"fes_arm", "seed", "algo", "devices", "qppo_variant"}
+    bad = set(overrides) - ppo_fields - {"fes_arm", "seed", "algo", "devices", "qppo_variant", "ppo_variant"}
     if bad:
         raise ValueError(f"unknown option(s) {sorted(bad)}")
     rest = {k: v for k, v in overrides.items() if k not in ppo_fields}
@@ -86,7 +100,8 @@ def config_for(env: str, **overrides) -> RLRun:
         raise ValueError(f"algo must be 'ppo' or 'qppo', got {rest['algo']!r}")
     if rest.get("qppo_variant", "thesis") not in ("thesis", "legacy"):
         raise ValueError(f"qppo_variant must be 'thesis' or 'legacy', got {rest['qppo_variant']!r}")
-    base = DEFAULTS[env]
+    base = ppo_defaults(env, rest.get("ppo_variant"))
+    rest["ppo_variant"] = rest.get("ppo_variant") or DEFAULT_VARIANT[env]
     if rest.get("algo") == "qppo":
         base = _qppo_base(env, rest.get("qppo_variant", "thesis"))
     ppo = dataclasses.replace(base, **{k: v for k, v in overrides.items() if k in ppo_fields})
@@ -106,7 +121,7 @@ def _qppo_base(env: str, variant: str) -> PPOConfig:
     the environment's rollout sizes, budget and reward scale; the legacy variant as it ran (Table V's sizes on the
     laparoscope, the environment's PPO defaults elsewhere)."""
     if variant == "legacy":
-        return qppo_legacy_config().ppo if env in LAP_ENVS else DEFAULTS[env]
+        return qppo_legacy_config().ppo if env in LAP_ENVS else ppo_defaults(env, "legacy")
     if env in LAP_ENVS:
         return thesis_ppo()
     d = DEFAULTS[env]
@@ -243,17 +258,95 @@ class RLJob:
     steps: int | None = None  # total environment steps (None: the environment's, DEFAULTS)
     envs: int | None = None  # parallel environments (None: the environment's, DEFAULTS)
     fes_arm: Literal["model", "mjx"] = "model"  # fes: train on the study's learned arm model or the MJX arm itself
-    seed: int = 0  # PRNG seed
+    seed: int = 0  # PRNG seed (the first seed, with --seeds)
+    # train seeds seed, seed + 1, ... each into <out>/seed<s> (a rerun resumes each) and write seeds.md and
+    # seeds.json: every evaluation metric as mean ± SD over the seeds, and per seed
+    seeds: int = 1
     devices: int | None = None  # PPO: split the environments over this many devices (envs must divide)
+    qppo_variant: Literal["thesis", "legacy"] = "thesis"  # Q-PPO: Table V's method, or the earlier variant
+    # PPO's algorithm: current (Brax-matching, docs/ppo_vs_brax.md) or legacy (the earlier behaviour); None: the
+    # environment's default (`exolab.rl.DEFAULT_VARIANT`)
+    ppo_variant: Literal["current", "legacy"] | None = None
 
 
 def run(job: RLJob, out, progress: Progress | None = None, *, log: Callable[[str], None] = print) -> dict:
-    """`run_config` of the environment's default run with the job's settings."""
+    """`run_config` of the environment's default run with the job's settings; with `job.seeds` > 1 one run per
+    seed and their summary (`seed_summary`)."""
+    if job.seeds < 1:
+        raise ValueError(f"seeds must be >= 1, got {job.seeds}")
     overrides = {k: v for k, v in (("total_timesteps", job.steps), ("num_envs", job.envs), ("devices", job.devices))
                  if v is not None}
-    cfg = config_for(job.env, seed=job.seed, fes_arm=job.fes_arm, algo=job.algo, **overrides)
-    cfg.ppo.validate()
-    return run_config(cfg, out, progress, log=log)
+    cfgs = [config_for(job.env, seed=job.seed + i, fes_arm=job.fes_arm, algo=job.algo,
+                       qppo_variant=job.qppo_variant, ppo_variant=job.ppo_variant, **overrides)
+            for i in range(job.seeds)]
+    cfgs[0].ppo.validate()
+    if job.seeds == 1:
+        return run_config(cfgs[0], out, progress, log=log)
+    out = pathlib.Path(out)
+    runs = {}
+    for cfg in cfgs:
+        log(f"seed {cfg.seed} ({cfg.seed - job.seed + 1} of {job.seeds})")
+        runs[cfg.seed] = run_config(cfg, out / f"seed{cfg.seed}", progress, log=log)
+    summary = seed_summary(runs)
+    export.atomic_write(out / "seeds.json", (json.dumps(export.jsonable(summary), indent=1) + "\n").encode())
+    text = format_seed_summary(summary, runs[cfgs[0].seed])
+    export.atomic_write(out / "seeds.md", (text + "\n").encode())
+    log(text)
+    return summary
+
+
+def _scalars(d: dict, prefix: str = "") -> dict[str, float]:
+    """The numeric leaves of an evaluation, '/'-joined paths; a {"mean": m, ...} statistic becomes its mean;
+    lists (per-episode values, trajectories) are left out."""
+    out = {}
+    for k, v in d.items():
+        path = f"{prefix}{k}"
+        if isinstance(v, dict):
+            if "mean" in v and not isinstance(v["mean"], dict):
+                if v["mean"] is not None:
+                    out[path] = float(v["mean"])
+            else:
+                out.update(_scalars(v, path + "/"))
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            out[path] = float(v)
+    return out
+
+
+def seed_summary(runs: dict[int, dict]) -> dict:
+    """Every evaluation metric (`_scalars`) and the training wall time over the seeds of `runs` ({seed: results}):
+    {"seeds": [...], "metrics": {path: {"mean", "sd", "per_seed", "n"}}}, SD as numpy's std with ddof=1; a metric
+    missing for a seed (e.g. no settled repetition) counts over the seeds that have it."""
+    seeds = sorted(runs)
+    per = {s: {**_scalars(runs[s]["evaluation"]), "train_wall_s": float(runs[s]["train_wall_s"])} for s in seeds}
+    names = list(dict.fromkeys(k for s in seeds for k in per[s]))
+    metrics = {}
+    for n in names:
+        vals = [per[s].get(n) for s in seeds]
+        v = np.asarray([x for x in vals if x is not None], float)
+        metrics[n] = {"mean": float(v.mean()), "sd": float(v.std(ddof=1)) if v.size > 1 else None,
+                      "per_seed": vals, "n": int(v.size)}
+    return {"seeds": seeds, "metrics": metrics}
+
+
+def _algo_label(r: dict) -> str:
+    """"PPO (legacy)", "PPO (current)" or "Q-PPO" for a run's results."""
+    return {"ppo": "PPO", "qppo": "Q-PPO"}[r["algo"]] + (f" ({r['ppo_variant']})" if r.get("ppo_variant") else "")
+
+
+def format_seed_summary(summary: dict, first: dict) -> str:
+    algo = _algo_label(first)
+    seeds = summary["seeds"]
+    lines = [f"# {algo} on {first['env']}: {len(seeds)} seeds ({seeds[0]}–{seeds[-1]}), {first['env_steps']:,} "
+             "env-steps each", "",
+             "Each seed its own initialisation and environment draws; the evaluation is the study's (`exolab rl`), "
+             "on episodes no training step saw. Mean ± SD (ddof 1) over seeds.", "",
+             "| metric | mean ± SD | " + " | ".join(f"seed {s}" for s in seeds) + " |",
+             "|---|---|" + "---|" * len(seeds)]
+    for n, m in summary["metrics"].items():
+        sd = "" if m["sd"] is None else f" ± {m['sd']:.3g}"
+        cells = " | ".join("—" if x is None else f"{x:.4g}" for x in m["per_seed"])
+        lines.append(f"| {n} | {m['mean']:.4g}{sd} | {cells} |")
+    return "\n".join(lines)
 
 
 def run_config(cfg: RLRun, out, progress: Progress | None = None, *, log: Callable[[str], None] = print) -> dict:
@@ -291,7 +384,8 @@ def run_config(cfg: RLRun, out, progress: Progress | None = None, *, log: Callab
     ck.close()
     policy = make_inference_fn(ppo)(ts.params, ts.obs_stats)
     log("evaluating ...")
-    results = {"env": cfg.env, "algo": cfg.algo, "description": description, "train_wall_s": train_s,
+    results = {"env": cfg.env, "algo": cfg.algo, "ppo_variant": cfg.ppo_variant if cfg.algo == "ppo" else None,
+               "description": description, "train_wall_s": train_s,
                "env_steps": cfg.ppo.num_updates * cfg.ppo.batch_size, **report,
                "evaluation": evaluate(cfg, eval_env, policy, jax.random.PRNGKey(cfg.seed + 1)),
                "history": history}
@@ -319,7 +413,7 @@ def _pm(stat: dict) -> str:
 
 def format_summary(r: dict) -> str:
     ev = r["evaluation"]
-    algo = {"ppo": "PPO", "qppo": "Q-PPO"}[r["algo"]]
+    algo = _algo_label(r)
     lines = [f"# {algo} on {r['env']}: {r['env_steps']:,} env-steps in {r['train_wall_s']:.0f} s", ""]
     if "greedy_return_mean" in ev:
         lines.append(f"greedy return over 10 episodes: {ev['greedy_return_mean']:.1f} ± {ev['greedy_return_sd']:.1f}")

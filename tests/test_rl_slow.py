@@ -16,10 +16,9 @@ from tasks.rl.fes_arm_model import FitConfig, fit_arm_model
 
 pytestmark = pytest.mark.slow
 
-BUDGET = {"mountaincar": 1_000_000, "fes_reach": 45_000, "fes_reach_model": 45_000, "lap_reach_shaped": 2_000_000,
-          "car_nav_shaped": 2_000_000, "cartpole": 100_000}
-CONFIG = {"mountaincar": "mountaincar", "fes_reach": "fes", "fes_reach_model": "fes",
-          "lap_reach_shaped": "lap_reach_shaped", "car_nav_shaped": "car_nav_shaped", "cartpole": "cartpole"}
+BUDGET = {"fes_reach_model": 45_000, "lap_reach_shaped": 2_000_000, "car_nav_shaped": 2_000_000, "cartpole": 100_000}
+CONFIG = {"fes_reach_model": "fes", "lap_reach_shaped": "lap_reach_shaped", "car_nav_shaped": "car_nav_shaped",
+          "cartpole": "cartpole"}
 
 
 def _env(name):
@@ -35,25 +34,21 @@ def _returns(metrics):
     return r[:n].mean(), r[-n:].mean()
 
 
-# the shaped laparoscope and car (what these thresholds were set on); the thesis's variants are not yet guarded here
-@pytest.mark.parametrize("name", ["mountaincar", "fes_reach", "fes_reach_model", "lap_reach_shaped", "car_nav_shaped"])
+# the shaped laparoscope and car (what these thresholds were set on); the thesis's variants are not yet guarded here.
+# MountainCar and the FES reach learn in the default suite (tests/test_rl_learning.py)
+@pytest.mark.parametrize("name", ["lap_reach_shaped", "car_nav_shaped"])
 def test_ppo_improves_return(name):
     cfg = dataclasses.replace(DEFAULTS[CONFIG[name]], total_timesteps=BUDGET[name])
     env = _env(name)
     ppo = make_train(cfg, env)
     ts, m = jax.jit(ppo.train)(jax.random.PRNGKey(0))
-    if name in ("mountaincar", "lap_reach_shaped"):
-        # mountaincar: the stochastic training policy rarely reaches the flag; the greedy one must.
-        # lap_reach: only episodes that reach the target end early, so the returns of finished episodes are
-        # ~200 from the first lucky reach on; the greedy policy must reach most new targets instead.
+    if name == "lap_reach_shaped":
+        # only episodes that reach the target end early, so the returns of finished episodes are ~200 from the
+        # first lucky reach on; the greedy policy must reach most new targets instead
         policy = make_inference_fn(ppo)(ts.params, ts.obs_stats)
-        limit = env.max_steps if name == "mountaincar" else env.episode_steps
-        rets, lengths = jax.jit(lambda k: episode_returns(env, policy, k, limit))(
+        _, lengths = jax.jit(lambda k: episode_returns(env, policy, k, env.episode_steps))(
             jax.random.split(jax.random.PRNGKey(1), 10))
-        if name == "mountaincar":
-            assert float(rets.max()) > -200.0, rets
-        else:
-            assert int((lengths < limit).sum()) >= 8, lengths
+        assert int((lengths < env.episode_steps).sum()) >= 8, lengths
         return
     first, last = _returns(m)
     assert last > first + 0.1 * abs(first), (first, last)

@@ -1,0 +1,49 @@
+"""Learning guarded in the default suite: a short training run of the environment's default PPO on each
+environment that learns within a minute or two on a 2-core CPU. The laparoscope and the car need millions of
+steps and stay in `tests/test_rl_slow.py` (`pytest -m slow`)."""
+
+import jax
+import numpy as np
+import pytest
+
+from exolab.rl import DEFAULTS
+from learners.ppo import make_inference_fn, make_train
+from learners.rl_eval import episode_returns
+from tasks.rl import make
+from tasks.rl.fes_arm_model import FitConfig, fit_arm_model
+
+
+def _env(name):
+    if name == "fes_reach_model":  # the study's protocol: PPO trains on an arm model fitted to recorded ramps
+        return make(name, arm_model=fit_arm_model(jax.random.PRNGKey(0), FitConfig(duration_s=600.0))[0])
+    return make(name)
+
+
+def _greedy(ppo, ts, env, limit, n=10):
+    policy = make_inference_fn(ppo)(ts.params, ts.obs_stats)
+    rets, _ = jax.jit(lambda k: episode_returns(env, policy, k, limit))(jax.random.split(jax.random.PRNGKey(1), n))
+    return np.asarray(rets)
+
+
+def test_ppo_learns_mountaincar():
+    """The sparse-reward car: an untrained policy never reaches the flag (return −200); the trained greedy policy
+    must on most episodes."""
+    env = make("mountaincar")
+    ppo = make_train(DEFAULTS["mountaincar"], env)
+    ts, _ = jax.jit(ppo.train)(jax.random.PRNGKey(0))
+    rets = _greedy(ppo, ts, env, env.max_steps)
+    assert (rets > -200.0).mean() >= 0.8, rets
+
+
+@pytest.mark.parametrize("name", ["fes_reach", "fes_reach_model"])
+def test_ppo_learns_fes_reach_at_the_studys_budget(name):
+    """The FES elbow at the study's 45,000 steps (on the MJX arm itself, and on the learned arm model as the study
+    trained): the greedy policy's return on fresh episodes exceeds the untrained policy's by 80 % of its size (seed
+    0 measured −56 → −0.7 on the MJX arm and −23 → −2.2 on the learned model)."""
+    env = _env(name)
+    ppo = make_train(DEFAULTS["fes"], env)
+    key = jax.random.PRNGKey(0)
+    before = _greedy(ppo, ppo.init(key), env, env.episode_steps)
+    ts, _ = jax.jit(ppo.train)(key)
+    after = _greedy(ppo, ts, env, env.episode_steps)
+    assert after.mean() > before.mean() + 0.8 * abs(before.mean()), (before, after)
