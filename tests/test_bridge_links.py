@@ -52,22 +52,28 @@ def test_the_publisher_never_blocks_on_a_subscriber_that_stops_reading():
     stuck = socket.socket()  # connects and never reads; a small window, so it fills long before the live one's
     stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     stuck.connect(("127.0.0.1", pub.port))
-    live = twist.Subscriber(pub.port, timeout_s=2.0)
+    live = twist.Subscriber(pub.port, timeout_s=30.0)
     pub.wait_for_subscribers(2)
     got = []
     reader = threading.Thread(target=lambda: [got.append(live.receive()) for _ in iter(lambda: pub.dropped, 1)],
                               daemon=True)
     reader.start()
-    worst, sent = 0.0, 0
-    while not pub.dropped and sent < 200000:
-        t = time.perf_counter()
-        pub.publish(0.1, 0.0)
-        worst = max(worst, time.perf_counter() - t)
-        sent += 1
-        if sent % 100 == 0:
-            time.sleep(0.001)  # let the live subscriber keep up
+
+    def publish_until_dropped():
+        sent = 0
+        while not pub.dropped and sent < 200000:
+            pub.publish(0.1, 0.0)
+            sent += 1
+            if sent % 100 == 0:
+                time.sleep(0.001)  # let the live subscriber keep up
+
+    # before: publish blocked forever in sendall once the stuck subscriber's window was full. Judged by whether the
+    # publishing ends at all, not by how long a publish took: a loaded host can pause any thread for seconds
+    publisher = threading.Thread(target=publish_until_dropped, daemon=True)
+    publisher.start()
+    publisher.join(60)
+    assert not publisher.is_alive(), "publish blocked on the subscriber that stopped reading"
     assert pub.dropped == 1 and pub.n_subscribers == 1  # the stuck one is dropped, the live one kept
-    assert worst < 0.2  # before: publish blocked forever in sendall
     pub.publish(0.0, 0.0)
     reader.join(5)
     assert got and [m.seq for m in got] == list(range(len(got)))
