@@ -19,6 +19,10 @@ GALLERY = [
         ("scenarios_h100", "exolab scenarios --epochs 4000 --seeds 5 --eval-every 100", {
             "fig5.png": "MAML against the standalone model over 5 seeds, new users with new movements (the "
                         "study's Fig. 5; one H100, the first of the four scenarios)"}),
+        ("scenarios_4000/v1", "exolab scenarios --scenarios new_users_new_movements --epochs 4000 --seeds 5 "
+                              "--outer-lr 1e-3 --outer-clip 1.0 --outer-decay cosine --no-kinematics-only", {
+            "fig5.png": "the stable variant over the study's 4000 epochs (outer Adam 1e-3, meta-gradient clipped, "
+                        "cosine decay; 5 seeds, one H100): MAML and the standalone model, training and test"}),
         ("s1_horizon", "exolab horizon --decoders --horizons 52,80,250", {
             "horizon.png": "joint-angle RMSE on the unseen users against the prediction horizon, for the "
                            "encoder extrapolations and the learners",
@@ -52,6 +56,14 @@ GALLERY = [
                               "(the study's Fig. 1 and 2)",
              "learning_curve.png": f"PPO trained on the {label}, seed {seed}: training return against "
                                    "environment steps (one episode per iteration)"})
+        for arm, label in (("model", "learned arm model"), ("mjx", "MJX arm")) for seed in range(3)] + [
+        (f"rl_fes_study_current/{arm}/seed{seed}", "python benchmarks/fes_study.py --out "
+         f"results/rl_fes_study_current --seeds 3 --ppo-variant current (exolab rl --env fes --fes-arm {arm} --seed "
+         f"{seed} --ppo-variant current)", {
+             "fes_reach.png": f"the Brax-matching PPO at the FES study's budget trained on the {label}, seed {seed}, "
+                              "on the MJX arm: repetitions, pulse widths and the voluntary spasm",
+             "learning_curve.png": f"the Brax-matching PPO trained on the {label}, seed {seed}: training return "
+                                   "against environment steps"})
         for arm, label in (("model", "learned arm model"), ("mjx", "MJX arm")) for seed in range(3)]),
     ("S3 / S4 · reinforcement learning", "s4_laparoscope.md", [
         ("rl_lap_reach_qppo", "exolab rl --env lap_reach_shaped --algo qppo", {
@@ -66,6 +78,35 @@ GALLERY = [
                                      "inverted_pendulum (results/ppo_vs_brax_cpu/README.md: its variants)",
              "run3/ppo_vs_brax.png": "our PPO's defaults against Brax's ppo.train in one process on "
                                      "inverted_pendulum"}),
+        ("ppo_vs_brax_cpu/ablations_inverted_pendulum", "python benchmarks/ppo_vs_brax.py --envs inverted_pendulum "
+         "--seeds 3 --num-envs 32 --steps 51200 --num-evals 11 --eval-envs 16 --no-brax --threshold 951.2 "
+         "--variant ours --variant ... (results/ppo_vs_brax_cpu/README.md)", {
+             "ppo_vs_brax.png": "single-item ablations of our PPO on inverted_pendulum (value and gradient clipping, "
+                                "Gaussian head, orthogonal init, GAE once per rollout, statistics order)"}),
+        ("ppo_vs_brax_cpu/inverted_double_pendulum", "python benchmarks/ppo_vs_brax.py --envs inverted_double_pendulum "
+         "--seeds 3 --num-envs 32 --steps 256000 --num-evals 21 --eval-envs 16", {
+             "ppo_vs_brax.png": "our PPO against Brax's ppo.train on inverted_double_pendulum, one process"}),
+        ("ppo_vs_brax_cpu/inverted_double_pendulum_throughput", "python benchmarks/ppo_vs_brax.py --envs "
+         "inverted_double_pendulum --seeds 3 --num-envs 32 --steps 64000 --num-evals 6 --eval-envs 16", {
+             "ppo_vs_brax.png": "the first 64,000 steps of inverted_double_pendulum again, for the throughput"}),
+        ("ppo_vs_brax_cpu/masked_inverted_double_pendulum", "python benchmarks/ppo_vs_brax.py --envs "
+         "inverted_double_pendulum --seeds 3 --num-envs 32 --steps 256000 --num-evals 21 --eval-envs 16 --no-brax "
+         "--threshold 1142.54 --variant ours", {
+             "ppo_vs_brax.png": "our PPO with time limits masked (the default now) on inverted_double_pendulum"}),
+        ("ppo_vs_brax_cpu/masked_inverted_pendulum", "python benchmarks/ppo_vs_brax.py --envs inverted_pendulum "
+         "--seeds 3 --num-envs 32 --steps 51200 --num-evals 11 --eval-envs 16 --no-brax --threshold 951.2 "
+         "--variant ours", {
+             "ppo_vs_brax.png": "our PPO with time limits masked (the default now) on inverted_pendulum"}),
+        ("ppo_vs_brax_cpu/reacher", "python benchmarks/ppo_vs_brax.py --envs reacher --seeds 3 --num-envs 32 "
+         "--steps 665600 --num-evals 14 --eval-envs 16", {
+             "ppo_vs_brax.png": "our PPO (time limits bootstrapped) against Brax's ppo.train on reacher, 3 seeds"}),
+        ("ppo_vs_brax_cpu/reacher_6seeds", "python benchmarks/ppo_vs_brax.py --envs reacher --seeds 6 --num-envs 32 "
+         "--steps 665600 --num-evals 14 --eval-envs 16", {
+             "ppo_vs_brax.png": "our PPO (time limits bootstrapped) against Brax's ppo.train on reacher, 6 seeds"}),
+        ("ppo_vs_brax_cpu/ablations_reacher_6seeds", "python benchmarks/ppo_vs_brax.py --envs reacher --seeds 6 "
+         "--num-envs 32 --steps 665600 --num-evals 14 --eval-envs 16 --no-brax --threshold -64.18 "
+         "--variant mask:truncation=mask --variant brax", {
+             "ppo_vs_brax.png": "reacher: our PPO with Brax's time-limit masking, and with its advantage formula too"}),
     ]),
     ("S5 · gait-phase detection", "s5_gait.md", [
         ("gait_cpu", "exolab gait --data ../shared/data --sweep-units 8,16,32,54,96", {
@@ -83,10 +124,11 @@ GALLERY = [
          "within,cross,cv5,study_within,study_pooled --permutations 100", {
              "confusion_baselines.png": "CSP + LDA and tangent space + LR on the real EEGMMIDB subjects: "
                                         "confusion matrices"}),
-        ("bci_eegmmidb_within300", "exolab bci --data ../shared/data/eegmmidb --decoders cnn_lstm,eegnet "
-         "--protocols within --no-baselines --epochs 300 --batch 16", {
-             "curves_within.png": "CNN-LSTM and EEGNet on EEGMMIDB, split by run: training and validation curves",
-             "confusion_within.png": "CNN-LSTM and EEGNet on EEGMMIDB: test confusion matrices"}),
+        ("bci_eegmmidb_adam_radam300", "exolab bci --data ../shared/data/eegmmidb --decoders eegnet,cnn_lstm "
+         "--protocols within --no-baselines --optimizers adam,radam --lrs 0.001,0.0005 --epochs 300 --batch 16", {
+             "curves_within.png": "CNN-LSTM and EEGNet on EEGMMIDB, split by run, Adam and RAdam: training and "
+                                  "validation curves",
+             "confusion_within.png": "CNN-LSTM and EEGNet on EEGMMIDB, Adam and RAdam: test confusion matrices"}),
         ("bci_h100", "exolab bci", {
             "curves_within.png": "the three decoders within-subject on synthetic data, 300 epochs on one H100: "
                                  "training and validation curves",
@@ -107,15 +149,15 @@ GALLERY = [
     ("The hardware bridge", "bridge.md", [
         ("bridge_sim", "exolab bridge --sim --experiment tracking", {
             "tracking.png": "exo3 through the bridge's control loop against pure simulation: joint angles"}),
-        ("bridge_personalize/sgd2_study", "exolab bridge --sim", {
+        ("bridge_personalize/sgd2_study", "exolab bridge --sim --max-unacked 100", {
             "figure6.png": "online personalisation with the study's adaptation (2 SGD steps): Figure 6's measures "
                            "before and after",
             "session.png": "the study's adaptation: the session's traces through the bridge"}),
-        ("bridge_personalize/adam10", "exolab bridge --sim --adapt-steps 10 --adapt-optimizer adam --adapt-lr 1e-3 "
-         "--adapt-rest-s 6", {
+        ("bridge_personalize/adam10", "exolab bridge --sim --max-unacked 100 --adapt-steps 10 --adapt-optimizer adam "
+         "--adapt-lr 1e-3 --adapt-rest-s 6", {
              "figure6.png": "10 Adam steps: Figure 6's measures before and after",
              "session.png": "10 Adam steps: the session's traces"}),
-        ("bridge_personalize/oracle", "exolab bridge --sim --oracle", {
+        ("bridge_personalize/oracle", "exolab bridge --sim --max-unacked 100 --oracle", {
             "figure6.png": "the displayed movement as the reference (the upper bound): Figure 6's measures",
             "session.png": "the oracle reference: the session's traces"}),
     ]),
