@@ -71,7 +71,7 @@ class BCIJob:
     runs 4, 6, 8, 10, 12, 14); None: the synthetic generator"""
     subjects: int | None = None  # the first N subjects (None: 9, or all in an EEGMMIDB folder)
     channels: Literal["2a", "all"] = "2a"  # EEGMMIDB: BCI IV 2a's 22 electrodes or all 64
-    fs: float | None = None  # EEGMMIDB: resample to this rate, e.g. 250 (None: 160 Hz as recorded)
+    fs: float | None = None  # EEGMMIDB: resample to this rate, e.g. 250 (None: 160 Hz; 128 Hz runs are resampled to it)
     baselines: bool = True  # CSP + LDA, tangent space + logistic regression and permutation chance
     permutations: int = 100  # label permutations for the chance level (0: none)
     window: Literal["full", "mi"] = "full"  # full: the study's 6 s from trial start; mi: 2–6 s

@@ -13,7 +13,9 @@ Classes are numbered so that the robot's command table (`tasks.bci_drive.COMMAND
 window_s[0] to + window_s[1], y (N,) 0..3, subject (N,), and `session` holding the run number (4..14) —
 the unit the leakage-proof within-subject split (`tasks.eeg_splits.within_subject_by_run`) divides by.
 `channels="2a"`: BCI IV 2a's 22 electrodes in its order (`tasks.eeg.EEG_CHANNELS`); `"all"`: the 64.
-`fs=250` resamples the continuous run (MNE, before cutting) to BCI IV 2a's rate.
+`fs=250` resamples the continuous run (MNE, before cutting) to BCI IV 2a's rate; with `fs=None` every run is
+at 160 Hz: the few recorded at another rate (S088, S092 and S100 at 128 Hz) are resampled to it, so trials of
+all subjects have one length and the rate the filters assume.
 """
 
 from __future__ import annotations
@@ -63,7 +65,7 @@ def subject_ids(root) -> list[int]:
 
 def read_run(path, channels: str = "2a", fs: float | None = None):
     """One EDF+ run as an MNE Raw: channel names standardised ('C3..' → 'C3'), the chosen channels picked
-    (in BCI IV 2a's order for '2a'), resampled to fs if given."""
+    (in BCI IV 2a's order for '2a'), resampled to fs (None: 160 Hz, the database's rate) where it differs."""
     import mne
 
     path = Path(path)
@@ -79,7 +81,8 @@ def read_run(path, channels: str = "2a", fs: float | None = None):
         raw.pick(list(EEG_CHANNELS)).reorder_channels(list(EEG_CHANNELS))
     elif channels != "all":
         raise ValueError(f"channels must be '2a' (BCI IV 2a's 22) or 'all', got {channels!r}")
-    if fs is not None and fs != raw.info["sfreq"]:
+    fs = FS_HZ if fs is None else float(fs)
+    if fs != raw.info["sfreq"]:
         raw.resample(fs, verbose="error")
     return raw
 

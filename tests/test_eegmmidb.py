@@ -43,6 +43,27 @@ def test_all_channels_and_resampling_to_250_hz():
 
 
 @needs_data
+def test_a_subject_recorded_at_128_hz_is_resampled_to_the_rate_of_the_others(tmp_path, monkeypatch):
+    """S088, S092 and S100 were recorded at 128 Hz: their trials must come out at 160 Hz like everyone's."""
+    read = mne.io.read_raw_edf
+
+    def at_128_hz(path, **kw):
+        raw = read(path, **kw)
+        return raw.resample(128.0, verbose="error") if "S088" in str(path) else raw
+
+    for r in EMI.IMAGERY_RUNS:
+        (tmp_path / f"S088R{r:02d}.edf").symlink_to(DATA / f"S001R{r:02d}.edf")
+    monkeypatch.setattr(mne.io, "read_raw_edf", at_128_hz)
+    assert EMI.read_run(tmp_path / "S088R04.edf").info["sfreq"] == EMI.FS_HZ
+    t = EMI.load(tmp_path)
+    assert t.x.shape == (90, 22, 640) and (t.subject == 88).all()
+    ref = EMI.load(DATA, [1])
+    np.testing.assert_array_equal(t.y, ref.y)
+    # the 128 Hz detour keeps the EEG band: the trials correlate with the 160 Hz originals
+    assert np.corrcoef(t.x.ravel(), ref.x.ravel())[0, 1] > 0.9
+
+
+@needs_data
 def test_a_real_run_without_cue_annotations_is_refused():
     raw = EMI.read_run(DATA / "S003R08.edf")
     raw.set_annotations(raw.annotations[raw.annotations.description == "T0"])
