@@ -119,7 +119,8 @@ STUDY_PROTOCOLS = ("study_within", "study_pooled")
 def leave_one_subject_out(t: Trials) -> list[Fold]:
     subjects = np.unique(t.subject)
     if subjects.size < 3:
-        raise ValueError(f"leave-one-subject-out needs ≥ 3 subjects (train, validation, test), got {subjects.size}")
+        raise ValueError(f"leave-one-subject-out needs ≥ 3 subjects (train, validation, test), got {subjects.size}; "
+                         "with fewer, choose the within-subject protocols (--protocols within,cv5,study_within)")
     folds = []
     for i, s in enumerate(subjects):
         v = subjects[(i + 1) % subjects.size]
