@@ -124,6 +124,27 @@ GALLERY = [
          "within,cross,cv5,study_within,study_pooled --permutations 100", {
              "confusion_baselines.png": "CSP + LDA and tangent space + LR on the real EEGMMIDB subjects: "
                                         "confusion matrices"}),
+        ("bci_eegmmidb_within3_300", "exolab bci --data ../shared/data/eegmmidb --decoders eegnet,astgcn,cnn_lstm "
+         "--protocols within --no-baselines --optimizers adam --lrs 0.001 --epochs 300 --batch 16", {
+             "curves_within.png": "EEGNet, ASTGCN and CNN-LSTM on EEGMMIDB, split by run, Adam 1e-3, 300 epochs: "
+                                  "training and validation curves",
+             "confusion_within.png": "the three decoders on EEGMMIDB, split by run: test confusion matrices"}),
+        ("bci_eegmmidb_cross3_300", "exolab bci --data ../shared/data/eegmmidb --decoders eegnet,astgcn,cnn_lstm "
+         "--protocols cross --no-baselines --optimizers adam --lrs 0.001 --epochs 300 --batch 16", {
+             "curves_cross.png": "the three decoders on EEGMMIDB leave-one-subject-out, 300 epochs: training and "
+                                 "validation curves",
+             "confusion_cross.png": "the three decoders on a new EEGMMIDB subject: test confusion matrices"}),
+        ("bci_eegmmidb_cross_study300", "exolab bci --data ../shared/data/eegmmidb --decoders eegnet,cnn_lstm "
+         "--protocols cross,study_pooled,study_within --no-baselines --optimizers adam --lrs 0.001 --epochs 300 "
+         "--batch 16", {
+             "curves_study_within.png": "EEGNet and CNN-LSTM under the study's 80/20 trial split per subject: "
+                                        "training and validation curves",
+             "confusion_study_within.png": "EEGNet and CNN-LSTM under the study's 80/20 trial split: test (= "
+                                           "validation) confusion matrices",
+             "curves_study_pooled.png": "EEGNet and CNN-LSTM trained on S1–S3 pooled (the study's 80/20 split): "
+                                        "training and validation curves",
+             "confusion_study_pooled.png": "the pooled training: confusion matrices on the pooled 20 % and on the "
+                                           "held-out S4"}),
         ("bci_eegmmidb_adam_radam300", "exolab bci --data ../shared/data/eegmmidb --decoders eegnet,cnn_lstm "
          "--protocols within --no-baselines --optimizers adam,radam --lrs 0.001,0.0005 --epochs 300 --batch 16", {
              "curves_within.png": "CNN-LSTM and EEGNet on EEGMMIDB, split by run, Adam and RAdam: training and "
