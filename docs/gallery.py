@@ -140,8 +140,11 @@ GALLERY = [
              "curves_study_within.png": "EEGNet and CNN-LSTM under the study's 80/20 trial split per subject: "
                                         "training and validation curves",
              "confusion_study_within.png": "EEGNet and CNN-LSTM under the study's 80/20 trial split: test (= "
-                                           "validation) confusion matrices",
-             "curves_study_pooled.png": "EEGNet and CNN-LSTM trained on S1–S3 pooled (the study's 80/20 split): "
+                                           "validation) confusion matrices"}),
+        ("bci_eegmmidb_study_pooled3_300", "exolab bci --data ../shared/data/eegmmidb --decoders "
+         "eegnet,astgcn,cnn_lstm --protocols study_pooled --no-baselines --optimizers adam --lrs 0.001 --epochs 300 "
+         "--batch 16", {
+             "curves_study_pooled.png": "the three decoders trained on S1–S3 pooled (the study's 80/20 split): "
                                         "training and validation curves",
              "confusion_study_pooled.png": "the pooled training: confusion matrices on the pooled 20 % and on the "
                                            "held-out S4"}),
