@@ -134,12 +134,12 @@ GALLERY = [
              "curves_cross.png": "the three decoders on EEGMMIDB leave-one-subject-out, 300 epochs: training and "
                                  "validation curves",
              "confusion_cross.png": "the three decoders on a new EEGMMIDB subject: test confusion matrices"}),
-        ("bci_eegmmidb_cross_study300", "exolab bci --data ../shared/data/eegmmidb --decoders eegnet,cnn_lstm "
-         "--protocols cross,study_pooled,study_within --no-baselines --optimizers adam --lrs 0.001 --epochs 300 "
+        ("bci_eegmmidb_study_within3_300", "exolab bci --data ../shared/data/eegmmidb --decoders "
+         "eegnet,astgcn,cnn_lstm --protocols study_within --no-baselines --optimizers adam --lrs 0.001 --epochs 300 "
          "--batch 16", {
-             "curves_study_within.png": "EEGNet and CNN-LSTM under the study's 80/20 trial split per subject: "
+             "curves_study_within.png": "the three decoders under the study's 80/20 trial split per subject: "
                                         "training and validation curves",
-             "confusion_study_within.png": "EEGNet and CNN-LSTM under the study's 80/20 trial split: test (= "
+             "confusion_study_within.png": "the three decoders under the study's 80/20 trial split: test (= "
                                            "validation) confusion matrices"}),
         ("bci_eegmmidb_study_pooled3_300", "exolab bci --data ../shared/data/eegmmidb --decoders "
          "eegnet,astgcn,cnn_lstm --protocols study_pooled --no-baselines --optimizers adam --lrs 0.001 --epochs 300 "
