@@ -14,11 +14,15 @@ flexion:
    maximal isometric force: MuJoCo's curve with myo-sim's parameters, beside the passive force-length curve of
    OpenSim's Thelen (2003) muscle that MoBL was built with (strain 0.6 at F0, shape 4).
 
-    python benchmarks/musculo_onsets.py        # about 1 min on 2 cores
+The passive curve static optimisation counts on is `MyoConfig.passive_curve` (default Thelen's; `--passive mujoco`
+for MuJoCo's with myo-sim's parameters, the curve the population used before).
+
+    python benchmarks/musculo_onsets.py [--passive thelen|mujoco]       # about 1 min on 2 cores
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 
 import jax
@@ -33,7 +37,10 @@ CHANNELS = ("biceps_brachii", "brachialis", "brachioradialis", "triceps_brachii"
 
 
 def main() -> None:
-    cfg = dataclasses.replace(myo.small_config(), n_reps=1, emg_source="musculo")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--passive", choices=myo.PASSIVE_CURVES, default="thelen")
+    passive = ap.parse_args().passive
+    cfg = dataclasses.replace(myo.small_config(), n_reps=1, emg_source="musculo", passive_curve=passive)
     captured = {}
     generate = musculo.population_emg
 
@@ -50,7 +57,8 @@ def main() -> None:
     arm = musculo.shared_arm()
     col = [arm.channel_names.index(n) for n in CHANNELS]
     sos = scipy.signal.butter(4, 10.0, fs=S.EMG_HZ, output="sos")
-    print("elbow flexion, unloaded, one repetition per user (myo.small_config(), emg_source='musculo')\n")
+    print(f"elbow flexion, unloaded, one repetition per user (myo.small_config(), emg_source='musculo', "
+          f"passive_curve={passive!r})\n")
     print("user  EMD ms  2° motion s  biceps onset s  lead ms  test's band ms | excitation rest → peak of the "
           "first flexion: " + ", ".join(CHANNELS))
     for u in range(cfg.n_users):
@@ -66,7 +74,7 @@ def main() -> None:
         emd = traits[u]["emd"]
         um = musculo.user_muscles(users[u], traits[u])
         inputs, _ = musculo.excitations(arm, musculo.user_model(arm, um, job["load_kg"]), job["q"], dt, um,
-                                        cfg.assistance, cfg.so_hz)
+                                        cfg.assistance, cfg.so_hz, passive=passive)
         ch = arm.channels(inputs)[:, col]
         t = np.arange(len(ch)) * dt
         rest, first = ch[(t > 0.15) & (t < 0.25)].mean(0), ch[(t > 0.15) & (t < move_on + 0.5)].max(0)
@@ -78,7 +86,7 @@ def main() -> None:
     m = musculo.user_model(arm, um, 0.0)
     d = mujoco.MjData(m)
     print("\nuser 0's arm at rest (model coordinates: elevation plane 90°, elevation, elbow), N·m the muscles must "
-          "supply without the exoskeleton = gravity − the muscles' passive torque\n")
+          f"supply without the exoskeleton = gravity − the muscles' passive torque ({passive}'s curve)\n")
     print("elevation°  elbow°  needed (plane, elevation, elbow)   gravity               muscles' passive torque")
     z = np.zeros(3)
 
@@ -88,8 +96,8 @@ def main() -> None:
     for elv in (0, 20, 40):
         for elb in (10, 45, 90):
             q = np.deg2rad([90.0, elv, elb])
-            _, b = musculo._so_terms(arm, m, d, q, z, z, 0.0)
-            _, b1 = musculo._so_terms(arm, m, d, q, z, z, 1.0)
+            _, b = musculo._so_terms(arm, m, d, q, z, z, 0.0, passive)
+            _, b1 = musculo._so_terms(arm, m, d, q, z, z, 1.0, passive)
             grav = b - b1
             print(f"{elv:10d}  {elb:6d}  {vec(b):32s}  {vec(grav):20s}  {vec(grav - b)}")
     A, _ = musculo._so_terms(arm, m, d, np.deg2rad([90.0, 0.0, 10.0]), z, z, 0.0)

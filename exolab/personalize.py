@@ -67,6 +67,10 @@ class PersonalizeConfig:
     """synthetic data: where the simulated EMG comes from — musculo (None: the dataset's default): the excitations
     that make each user's MyoSuite/MoBL arm perform the movement; torque: the joint torques split over 9 muscles
     by fixed moment arms (quicker to simulate)"""
+    passive_curve: Literal["thelen", "mujoco"] = "thelen"
+    """synthetic data with musculo EMG: the muscles' passive force-length curve static optimisation counts on —
+    Thelen 2003's (OpenSim's muscle, which MoBL was built with) or MuJoCo's with myo-sim's parameters (up to 4×
+    larger at the hanging arm, so flexions start with the extensors letting go; docs/s1_musculoskeletal.md)"""
     horizon_ms: float | None = None
     """time from the window's end to the last predicted sample (synthetic data; None: the dataset's, see
     docs/s1_personalisation.md)"""
@@ -105,7 +109,7 @@ def build_data(cfg: PersonalizeConfig, key, progress=None, scenario: str = "new_
     comes from `tasks.myo_cache` when this code simulated it before (`log` hears which)."""
     if cfg.data == "synthetic":
         mcfg = myo.small_config() if cfg.small_data else myo.study_config() if cfg.full else myo.default_config()
-        mcfg = dataclasses.replace(mcfg, emg_source=cfg.emg or mcfg.emg_source)
+        mcfg = dataclasses.replace(mcfg, emg_source=cfg.emg or mcfg.emg_source, passive_curve=cfg.passive_curve)
         ds = myo_cache.dataset(mcfg, key, progress=progress, log=log)
         split = myo.scenario_split(ds, scenario, seed=0)
         ts = ds.tasks

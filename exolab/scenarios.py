@@ -300,6 +300,9 @@ class ScenariosJob:
     """new_movements: train on the unloaded and test on the loaded movements (load), or a random 11:3 split of the 14
     movements per seed (random)"""
     small: bool = False  # the quick simulated dataset
+    passive_curve: Literal["thelen", "mujoco"] = "thelen"
+    """the full dataset's musculoskeletal EMG: the passive force-length curve static optimisation counts on
+    (tasks.myo.MyoConfig.passive_curve)"""
     kinematics_only: bool = True  # simulated data: also train MAML on the encoder channels alone (a third learner)
     maml: MAMLOptions = MAMLOptions()  # MAML's inner loop and outer optimiser (the study's by default)
 
@@ -322,16 +325,17 @@ def run(job: ScenariosJob, out: pathlib.Path, progress: Progress | None = None, 
     """`compare` with the job's settings."""
     return compare(out, DECODER_ALIASES.get(job.decoder, job.decoder), job.maml_config(), job.seeds, job.small,
                    job.scenarios, log=log, progress=progress, outer_decay=job.outer_decay,
-                   movement_split=job.movement_split, kinematics_only=job.kinematics_only)
+                   movement_split=job.movement_split, kinematics_only=job.kinematics_only,
+                   passive_curve=job.passive_curve)
 
 
 def compare(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: bool, scenarios=myo.SCENARIOS,
             key=None, log=print, progress: Progress | None = None, dataset=None, outer_decay: str = "constant",
-            movement_split: str = "load", kinematics_only: bool = True) -> dict:
+            movement_split: str = "load", kinematics_only: bool = True, passive_curve: str = "thelen") -> dict:
     """All `scenarios` into `out`, resuming a stopped run of the same settings (see the module docstring).
     `dataset` replaces the simulated one (then `small` only names it in the run's description); `outer_decay`
     is MAML's outer learning-rate schedule (`learners.maml.outer_adam`); `kinematics_only`: also the
-    encoders-only MAML on the simulated data."""
+    encoders-only MAML on the simulated data; `passive_curve`: the full dataset's (`tasks.myo.MyoConfig`)."""
     outer_adam(mc, outer_decay)  # a bad name fails before any work
     out.mkdir(parents=True, exist_ok=True)
     key = jax.random.PRNGKey(0) if key is None else key
@@ -343,6 +347,8 @@ def compare(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: 
         description["movement_split"] = movement_split
     if not kinematics_only:
         description["kinematics_only"] = False
+    if passive_curve != "thelen" and not small and dataset is None:
+        description["passive_curve"] = passive_curve
     as_saved = json.loads(json.dumps(description))  # what a finished scenario's JSON holds: lists for tuples
     done_dir = out / "scenarios"
     results, todo = {}, []
@@ -360,7 +366,8 @@ def compare(out: pathlib.Path, decoder: str, mc: MAMLConfig, seeds: int, small: 
     if len(todo) < len(scenarios):
         log(f"{len(scenarios) - len(todo)} of {len(scenarios)} scenarios already done in {done_dir}")
     if todo:
-        ds = dataset or myo_cache.dataset(myo.small_config() if small else myo.default_config(), key, log=log)
+        full = dataclasses.replace(myo.default_config(), passive_curve=passive_curve)
+        ds = dataset or myo_cache.dataset(myo.small_config() if small else full, key, log=log)
     for sc in todo:
         n_learners = 3 if kinematics_only and kinematic_channels(ds.tasks) else 2
         bar, on_epoch = meta_progress(progress, sc, n_learners * mc.epochs)

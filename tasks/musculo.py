@@ -454,10 +454,39 @@ def user_model(arm: myoarm.MyoArm, um: UserMuscles, load_kg: float = 0.0):
     return m
 
 
-def _so_terms(arm: myoarm.MyoArm, m, d, q, qd, qdd, assistance: float) -> tuple[np.ndarray, np.ndarray]:
+THELEN_STRAIN = 0.6  # passive fibre strain at the maximal isometric force (Thelen 2003, young adults)
+THELEN_SHAPE = 4.0  # exponential shape factor k_PE of the passive force-length curve (same source)
+
+
+def fibre_length(m, d) -> np.ndarray:
+    """Normalised fibre length (n,) of `m`'s muscle actuators at d's positions, as MuJoCo's muscle computes it
+    (the actuator length mapped from its lengthrange onto gainprm's operating range)."""
+    i = muscle_ids(m)
+    lo, hi = m.actuator_gainprm[i, 0], m.actuator_gainprm[i, 1]
+    lr = m.actuator_lengthrange[i]
+    return lo + (d.actuator_length[i] - lr[:, 0]) * (hi - lo) / (lr[:, 1] - lr[:, 0])
+
+
+def muscle_ids(m) -> np.ndarray:
+    """Indices of `m`'s actuators with MuJoCo's muscle gain (the others are the constructed trapezius etc.)."""
+    return np.flatnonzero(m.actuator_gaintype == int(mujoco.mjtGain.mjGAIN_MUSCLE))
+
+
+def thelen_passive(L: np.ndarray) -> np.ndarray:
+    """Passive force / F0 at normalised fibre length L (any shape): Thelen 2003 (J Biomech Eng 125:70), eq. 3,
+    (exp(k_PE (L − 1) / ε0) − 1) / (exp(k_PE) − 1), zero below the optimal length."""
+    L = np.asarray(L, np.float64)
+    f = (np.exp(THELEN_SHAPE * (L - 1.0) / THELEN_STRAIN) - 1.0) / (np.exp(THELEN_SHAPE) - 1.0)
+    return np.where(L > 1.0, f, 0.0)
+
+
+def _so_terms(arm: myoarm.MyoArm, m, d, q, qd, qdd, assistance: float, passive: str = "thelen"
+              ) -> tuple[np.ndarray, np.ndarray]:
     """(A (3, nu), b (3,)): static optimisation's A a = b at one step of a `user_model` (constraints disabled):
-    b = inverse dynamics − assistance × gravity torque − the muscles' passive torque. The position stage runs
-    once: inverse dynamics as M·q̈ + bias − passive (what `mj_inverse` computes without constraints)."""
+    b = inverse dynamics − assistance × gravity torque − the muscles' passive torque, by `passive`'s curve
+    ("thelen": `thelen_passive`; "mujoco": MuJoCo's with myo-sim's parameters, which at the hanging arm is up to
+    4× Thelen's, docs/s1_musculoskeletal.md). The position stage runs once: inverse dynamics as
+    M·q̈ + bias − passive (what `mj_inverse` computes without constraints)."""
     qfull = np.empty(m.nv)
     d.qpos[:] = arm.G @ q
     d.qvel[:] = 0.0
@@ -473,18 +502,25 @@ def _so_terms(arm: myoarm.MyoArm, m, d, q, qd, qdd, assistance: float) -> tuple[
     bias = d.actuator_force.copy()
     d.act[:] = 1.0
     mujoco.mj_fwdActuation(m, d)
+    gain = d.actuator_force - bias
+    if passive == "thelen":
+        i = muscle_ids(m)
+        bias[i] = -m.actuator_gainprm[i, 2] * thelen_passive(fibre_length(m, d))
+    elif passive != "mujoco":
+        raise ValueError(f"passive must be 'thelen' or 'mujoco', got {passive!r}")
     RG = _dense_moment(m, d) @ arm.G
-    return (RG * (d.actuator_force - bias)[:, None]).T, tau - RG.T @ bias
+    return (RG * gain[:, None]).T, tau - RG.T @ bias
 
 
 def excitations(arm: myoarm.MyoArm, model, q_exo: np.ndarray, dt: float, um: UserMuscles,
-                assistance: float = 0.0, so_hz: float = 100.0, penalty: float = 100.0
+                assistance: float = 0.0, so_hz: float = 100.0, penalty: float = 100.0, passive: str = "thelen"
                 ) -> tuple[np.ndarray, np.ndarray]:
     """Muscle inputs u (T, nu) that make `model` (a `user_model`) perform q_exo (T, 3) (exo3 coordinates, rad,
     every dt), and the torque residual (T, 3) the muscles could not supply.
 
     Inverse dynamics and static optimisation (`static_optimisation_batch`, lower bound um.floor) at `so_hz`
-    on the movement itself (no forward simulation: the movement is the one recorded on exo3); the exoskeleton
+    on the movement itself (no forward simulation: the movement is the one recorded on exo3), the muscles'
+    passive force by `passive`'s curve (`_so_terms`); the exoskeleton
     supplies `assistance` × the arm's gravity torque, the muscles the rest. The optimal activations are
     interpolated to every step (PCHIP: no overshoot) and the activation dynamics inverted (`invert_activation`)."""
     from scipy.interpolate import PchipInterpolator
@@ -498,7 +534,7 @@ def excitations(arm: myoarm.MyoArm, model, q_exo: np.ndarray, dt: float, um: Use
     A = np.empty((len(idx), 3, model.nu))
     b = np.empty((len(idx), 3))
     for j, t in enumerate(idx):
-        A[j], b[j] = _so_terms(arm, model, d, qm[t], qd[t], qdd[t], assistance)
+        A[j], b[j] = _so_terms(arm, model, d, qm[t], qd[t], qdd[t], assistance, passive)
     a_k, r_k = static_optimisation_batch(A, b, lo=um.floor, penalty=penalty)
     t_all = np.arange(T) * dt
     a = np.clip(PchipInterpolator(idx * dt, a_k, axis=0)(t_all), um.floor, 1.0) if len(idx) > 1 else a_k
@@ -533,7 +569,7 @@ def repetition_emg(job: dict, um: UserMuscles, traits: dict, dt: float, cfg: myo
     """Raw EMG (n_emg, 9) float32 of one repetition (`population_emg`'s job dict; um, traits: its user's)."""
     arm = shared_arm()
     inputs, _ = excitations(arm, _user_model_cached(um, float(job["load_kg"])), job["q"], dt, um,
-                            cfg.assistance, cfg.so_hz)
+                            cfg.assistance, cfg.so_hz, passive=cfg.passive_curve)
     exc = arm.channels(lead(inputs, um.delay_s, dt))
     return emg_from_channels(np.random.default_rng(job["seed"]), exc, dt, job["n_emg"], traits, job["session"],
                              cfg, job["fatigue"], gains=traits["gains"])

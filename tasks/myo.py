@@ -67,6 +67,7 @@ MOVEMENTS = tuple(
 AMPLITUDE_DEG = np.array([70.0, 60.0, 90.0])  # reach amplitude per joint
 MAX_TORQUE_NM = np.array([30.0, 30.0, 15.0])  # joint torque at which a muscle is fully active
 EMG_SOURCES = ("torque", "musculo")
+PASSIVE_CURVES = ("thelen", "mujoco")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,10 +101,14 @@ class MyoConfig:
     # (about a third of the generation time; the simulated online rig's wearer, whose EMG is made in real time)
     emg_source: str = "musculo"
     so_hz: float = 100.0  # "musculo": rate of the inverse dynamics and static optimisation (interpolated between)
+    passive_curve: str = "thelen"  # "musculo": the muscles' passive force-length curve static optimisation counts
+    # on: Thelen 2003's (OpenSim's, the muscle MoBL was built with) or MuJoCo's with myo-sim's parameters
 
     def __post_init__(self):
         if self.emg_source not in EMG_SOURCES:
             raise ValueError(f"emg_source must be one of {', '.join(EMG_SOURCES)}, got {self.emg_source!r}")
+        if self.passive_curve not in PASSIVE_CURVES:
+            raise ValueError(f"passive_curve must be one of {', '.join(PASSIVE_CURVES)}, got {self.passive_curve!r}")
         if not self.horizon_ms > 0 or self.n_targets < 1:
             raise ValueError(f"horizon_ms must be > 0 and n_targets >= 1, got {self.horizon_ms}, {self.n_targets}")
         if self.cycles < 1:

@@ -239,3 +239,25 @@ def test_make_dataset_on_the_musculoskeletal_population_end_to_end():
     np.testing.assert_array_equal(x[..., 9:], y[..., 9:])  # gyroscopes and encoders: the same movement
     emg = np.concatenate([r["emg"] for task in ds.raw for r in task])
     assert emg.std(0).min() > 1e-3 and not np.allclose(x[..., :9], y[..., :9], atol=1e-3)
+
+
+def test_static_optimisation_counts_thelens_passive_force(arm):
+    """The default passive curve is Thelen 2003's (zero up to the optimal fibre length, F0 at 60 % strain); at the
+    hanging arm it leaves the muscles far less passive torque to hold than MuJoCo's curve with myo-sim's
+    parameters (which made flexions start with the extensors letting go, docs/s1_musculoskeletal.md)."""
+    import mujoco
+
+    np.testing.assert_allclose(musculo.thelen_passive(np.array([0.8, 1.0, 1.3, 1.6])),
+                               [0.0, 0.0, (np.exp(2.0) - 1) / (np.exp(4.0) - 1), 1.0])
+    assert myo.MyoConfig().passive_curve == "thelen"
+    with pytest.raises(ValueError, match="passive_curve"):
+        myo.MyoConfig(passive_curve="hill")
+    m = musculo.user_model(arm, _user(0)[2])
+    d = mujoco.MjData(m)
+    q, z = np.deg2rad([90.0, 0.0, 10.0]), np.zeros(3)
+    # at rest with the exoskeleton carrying all of gravity, b is minus the muscles' passive torque
+    passive = {c: -musculo._so_terms(arm, m, d, q, z, z, 1.0, c)[1] for c in ("thelen", "mujoco")}
+    assert 0 < passive["thelen"][2] < 0.6 * passive["mujoco"][2]  # elbow flexion
+    assert 0 < passive["thelen"][1] < 0.6 * passive["mujoco"][1]  # shoulder elevation
+    with pytest.raises(ValueError, match="passive"):
+        musculo._so_terms(arm, m, d, q, z, z, 1.0, "hill")
