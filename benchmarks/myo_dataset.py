@@ -37,9 +37,11 @@ def main() -> None:
     p.add_argument("--seeds", type=int, default=3, help="user splits for the personalisation gap")
     p.add_argument("--emg", default=myo.MyoConfig.emg_source, choices=myo.EMG_SOURCES,
                    help=f"MyoConfig.emg_source (default: {myo.MyoConfig.emg_source})")
+    p.add_argument("--passive", default=myo.MyoConfig.passive_curve, choices=myo.PASSIVE_CURVES,
+                   help=f"MyoConfig.passive_curve, musculo EMG (default: {myo.MyoConfig.passive_curve})")
     args = p.parse_args()
     cfg = myo.small_config() if args.small else myo.default_config()
-    cfg = dataclasses.replace(cfg, emg_source=args.emg)
+    cfg = dataclasses.replace(cfg, emg_source=args.emg, passive_curve=args.passive)
     t0 = time.perf_counter()
     ds = myo.make_dataset(cfg, jax.random.PRNGKey(0))
     wall = time.perf_counter() - t0
@@ -55,7 +57,7 @@ def main() -> None:
         load = ("import time; t0 = time.perf_counter(); import jax; from tasks import myo, myo_cache\n"
                 "import dataclasses\n"
                 f"cfg = dataclasses.replace(myo.{'small' if args.small else 'default'}_config(), "
-                f"emg_source={args.emg!r})\n"
+                f"emg_source={args.emg!r}, passive_curve={args.passive!r})\n"
                 f"t = time.perf_counter(); ds = myo_cache.dataset(cfg, jax.random.PRNGKey(0), cache_dir={cache!r}, "
                 "log=print)\n"
                 "ds.tasks.signals.block_until_ready(); print(t - t0, time.perf_counter() - t)")

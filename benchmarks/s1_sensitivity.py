@@ -43,6 +43,7 @@ VARIANTS = {  # name: (MyoConfig changes, re-process the base's raw streams inst
     "co-contraction ×3 (6–36 %)": ({"cocontraction": (0.06, 0.36)}, False),
     "sensor noise ×4 (0.04 mV)": ({"noise_mv": 0.04}, False),
     "envelope 10 Hz, 2nd order (lower latency)": (ENVELOPE_FAST, True),
+    "MuJoCo's passive muscle curve (myo-sim's parameters) in place of Thelen's": ({"passive_curve": "mujoco"}, False),
     "EMG from joint torques (the torque population)": ({"emg_source": "torque"}, False),
 }
 ROWS = {"constant acceleration": "constant acceleration"}
