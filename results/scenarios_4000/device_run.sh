@@ -26,7 +26,7 @@ cd $CODE || exit 1
 python3 -c "import jax, flax, optax, orbax.checkpoint, mujoco, tyro; from mujoco import mjx; import exolab.scenarios; \
 print('jax', jax.__version__, 'flax', flax.__version__, 'optax', optax.__version__, 'mujoco', mujoco.__version__, jax.devices())" \
   || exit 1
-COMMON="--scenarios new_users_new_movements --epochs 4000 --eval-every 100 --no-kinematics-only"
+COMMON="--scenarios new_users_new_movements --epochs 4000 --eval-every 100 --no-kinematics-only --passive-curve mujoco"
 OUTER="--outer-lr 1e-3 --outer-clip 1.0 --outer-decay cosine"
 declare -A ARGS=(
   [v0]="$COMMON --seeds 5"  # the study's settings under the current code (JOBS="v0 ..." to run it)
