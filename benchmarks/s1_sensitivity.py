@@ -2,6 +2,7 @@
 
     python benchmarks/s1_sensitivity.py --out results/s1_sensitivity            # the small kinematics (CI's)
     python benchmarks/s1_sensitivity.py --scale default --out DIR               # the main job's kinematics
+    python benchmarks/s1_sensitivity.py --passive mujoco --out DIR              # MuJoCo's passive muscle curve
 
 The headline question is whether the EMG channels let a predictor beat what the encoders and IMU give without
 them. Whether they can depends most on how far the EMG leads the motion (the electromechanical delay), how much
@@ -43,7 +44,6 @@ VARIANTS = {  # name: (MyoConfig changes, re-process the base's raw streams inst
     "co-contraction ×3 (6–36 %)": ({"cocontraction": (0.06, 0.36)}, False),
     "sensor noise ×4 (0.04 mV)": ({"noise_mv": 0.04}, False),
     "envelope 10 Hz, 2nd order (lower latency)": (ENVELOPE_FAST, True),
-    "MuJoCo's passive muscle curve (myo-sim's parameters) in place of Thelen's": ({"passive_curve": "mujoco"}, False),
     "EMG from joint torques (the torque population)": ({"emg_source": "torque"}, False),
 }
 ROWS = {"constant acceleration": "constant acceleration"}
@@ -110,11 +110,13 @@ def main() -> None:
     p.add_argument("--scale", choices=("small", "default"), default="small",
                    help="kinematics of myo.small_config() (quicker) or myo.default_config() (the main job's)")
     p.add_argument("--splits", type=int, default=3, help="user splits of the new-users scenario")
+    p.add_argument("--passive", choices=myo.PASSIVE_CURVES, default=myo.MyoConfig.passive_curve,
+                   help="the passive muscle curve of static optimisation in every variant (MyoConfig.passive_curve)")
     p.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/s1_sensitivity"))
     args = p.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     base = dataclasses.replace(myo.small_config() if args.scale == "small" else myo.default_config(),
-                               emg_source="musculo")
+                               emg_source="musculo", passive_curve=args.passive)
     mc = personalize.PersonalizeConfig().maml
     results, timing, raw_base = {}, {}, None
     for name, (changes, from_raw) in VARIANTS.items():
