@@ -15,19 +15,26 @@ _COLOURS = {"turn_left": "tab:blue", "turn_right": "tab:orange", "forward": "tab
 
 
 def curves(path, runs: dict, protocol: str) -> None:
-    """runs: (decoder, optimiser, lr) -> {"train_acc", "val_acc", "train_loss", "val_loss": (F, epochs)}."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for (name, opt, lr), c in runs.items():
-        label = f"{name} {opt} {lr:g}"
-        for ax, metric in zip(axes, ("acc", "loss"), strict=True):
-            for split, ls in (("train", "-"), ("val", "--")):
-                m = np.asarray(c[f"{split}_{metric}"])
-                line, = ax.plot(m.mean(0), ls, label=f"{label} ({split})")
-                ax.fill_between(np.arange(m.shape[1]), m.min(0), m.max(0), alpha=0.12, color=line.get_color())
-    axes[0].axhline(0.25, color="grey", lw=0.8, ls=":")
-    axes[0].set(xlabel="epoch", ylabel="accuracy (mean over folds, band = min–max)", title=f"{protocol}: accuracy")
-    axes[1].set(xlabel="epoch", ylabel="cross-entropy (nats)", title=f"{protocol}: loss")
-    axes[0].legend(fontsize=6, ncol=2)
+    """runs: (decoder, optimiser, lr) -> {"train_acc", "val_acc", "train_loss", "val_loss": (F, epochs)}.
+    One row per decoder (accuracy, loss), one colour per optimiser setting, so a grid's settings stay legible."""
+    decoders = list(dict.fromkeys(k[0] for k in runs))
+    colour = {s: f"C{i}" for i, s in enumerate(dict.fromkeys(k[1:] for k in runs))}
+    fig, axes = plt.subplots(len(decoders), 2, figsize=(11, 0.6 + 3.2 * len(decoders)), squeeze=False)
+    for row, dec in zip(axes, decoders, strict=True):
+        for (name, opt, lr), c in runs.items():
+            if name != dec:
+                continue
+            for ax, metric in zip(row, ("acc", "loss"), strict=True):
+                for split, ls in (("train", "-"), ("val", "--")):
+                    m = np.asarray(c[f"{split}_{metric}"])
+                    ax.plot(m.mean(0), ls, color=colour[(opt, lr)], label=f"{opt} {lr:g} ({split})")
+                    ax.fill_between(np.arange(m.shape[1]), m.min(0), m.max(0), alpha=0.1, color=colour[(opt, lr)])
+        row[0].axhline(0.25, color="grey", lw=0.8, ls=":")
+        row[0].set(ylabel="accuracy", title=f"{protocol}, {dec}: accuracy (mean over folds, band = min–max)")
+        row[1].set(ylabel="cross-entropy (nats)", title=f"{protocol}, {dec}: loss")
+        row[0].legend(fontsize=6, ncol=2)
+    for ax in axes[-1]:
+        ax.set_xlabel("epoch")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
