@@ -134,20 +134,16 @@ GALLERY = [
              "curves_cross.png": "the three decoders on EEGMMIDB leave-one-subject-out, 300 epochs: training and "
                                  "validation curves",
              "confusion_cross.png": "the three decoders on a new EEGMMIDB subject: test confusion matrices"}),
-        ("bci_eegmmidb_study_within3_300", "exolab bci --data ../shared/data/eegmmidb --decoders "
-         "eegnet,astgcn,cnn_lstm --protocols study_within --no-baselines --optimizers adam --lrs 0.001 --epochs 300 "
-         "--batch 16", {
-             "curves_study_within.png": "the three decoders under the study's 80/20 trial split per subject: "
-                                        "training and validation curves",
-             "confusion_study_within.png": "the three decoders under the study's 80/20 trial split: test (= "
-                                           "validation) confusion matrices"}),
-        ("bci_eegmmidb_study_pooled3_300", "exolab bci --data ../shared/data/eegmmidb --decoders "
-         "eegnet,astgcn,cnn_lstm --protocols study_pooled --no-baselines --optimizers adam --lrs 0.001 --epochs 300 "
-         "--batch 16", {
-             "curves_study_pooled.png": "the three decoders trained on S1–S3 pooled (the study's 80/20 split): "
-                                        "training and validation curves",
-             "confusion_study_pooled.png": "the pooled training: confusion matrices on the pooled 20 % and on the "
-                                           "held-out S4"}),
+        ("bci_eegmmidb_grid300", "exolab bci --data ../shared/data/eegmmidb --protocols study_pooled,study_within "
+         "--optimizers adam,radam --lrs 1e-3,5e-4 --epochs 300 --batch 16 --no-baselines", {
+             "curves_study_within.png": "the study's grid (Adam/RAdam × 1e-3/5e-4) under its 80/20 trial split per "
+                                        "subject: training and validation curves, one row per decoder",
+             "confusion_study_within.png": "the study's grid under its 80/20 trial split: test (= validation) "
+                                           "confusion matrices",
+             "curves_study_pooled.png": "the study's grid trained on S1–S3 pooled (its 80/20 split): training and "
+                                        "validation curves, one row per decoder",
+             "confusion_study_pooled.png": "the pooled training's grid: confusion matrices pooled over the pooled "
+                                           "20 % and the held-out S4"}),
         ("bci_eegmmidb_adam_radam300", "exolab bci --data ../shared/data/eegmmidb --decoders eegnet,cnn_lstm "
          "--protocols within --no-baselines --optimizers adam,radam --lrs 0.001,0.0005 --epochs 300 --batch 16", {
              "curves_within.png": "CNN-LSTM and EEGNet on EEGMMIDB, split by run, Adam and RAdam: training and "
