@@ -105,11 +105,11 @@ def main() -> None:
           "(myo-sim's parameters) and by Thelen 2003's (exp(4 (L − 1) / 0.6) − 1) / (exp(4) − 1)")
     d.act[:] = 0.0
     mujoco.mj_fwdActuation(m, d)
+    muscles, lengths = musculo.muscle_ids(m), musculo.fibre_length(m, d)
     for name in ("DELT1", "DELT2", "SUPSP", "BIClong", "BRA", "BRD", "TRIlong", "TRIlat"):
         i = m.actuator(name).id
-        lo, hi = m.actuator_gainprm[i, :2]
-        L = lo + (d.actuator_length[i] - m.actuator_lengthrange[i, 0]) * (hi - lo) / np.ptp(m.actuator_lengthrange[i])
-        thelen = max(0.0, (np.exp(4 * (L - 1) / 0.6) - 1) / (np.exp(4) - 1))
+        L = lengths[list(muscles).index(i)]
+        thelen = float(musculo.thelen_passive(L))
         print(f"  {name:8s} L {L:.3f}  MuJoCo {-d.actuator_force[i] / m.actuator_gainprm[i, 2]:.3f}  "
               f"Thelen {thelen:.3f}")
     print("\nN·m per unit activation at rest (elevation 0°, elbow 10°), (plane, elevation, elbow):")
