@@ -107,6 +107,13 @@ GALLERY = [
          "--num-envs 32 --steps 665600 --num-evals 14 --eval-envs 16 --no-brax --threshold -64.18 "
          "--variant mask:truncation=mask --variant brax", {
              "ppo_vs_brax.png": "reacher: our PPO with Brax's time-limit masking, and with its advantage formula too"}),
+    ] + [
+        (f"ppo_vs_brax_gpu/{env}", f"python benchmarks/ppo_vs_brax.py --envs {env} --steps {steps} --seeds 3 "
+         f"--num-envs 2048 --num-evals {evals} --eval-envs 128 (results/ppo_vs_brax_gpu/device_run.sh, one H200)", {
+             "ppo_vs_brax.png": f"our PPO against Brax's ppo.train at Brax's scale (2048 environments) on {env}, "
+                                "one GPU, 3 seeds"})
+        for env, steps, evals in (("inverted_pendulum", 1966080, 13), ("inverted_double_pendulum", 5898240, 13),
+                                  ("reacher", 9830400, 7))
     ]),
     ("S5 · gait-phase detection", "s5_gait.md", [
         ("gait_cpu", "exolab gait --data ../shared/data --sweep-units 8,16,32,54,96", {
