@@ -160,19 +160,22 @@ def write_csv(path: pathlib.Path, rows: list[dict]) -> None:
 
 
 def results_table(rows: list[dict], source: str) -> str:
+    """results.md: one row per (protocol, decoder, optimiser, lr), mean ± SD (numpy's std) over its folds and each
+    fold's accuracy (a subject, for within and cross)."""
     lines = [f"Test-set metrics on {source}, mean ± SD over folds (within: one fold per subject, trained and "
              "validated on the earlier session or runs, tested on the later; cross: leave-one-subject-out; cv5: "
              "5-fold CV over a subject's trials; study_*: the study's protocols, test = validation trials). "
              "Chance = 25 %, κ = 0; the baselines and permutation chance are in baselines.md.", "",
-             "| protocol | decoder | optimiser | lr | accuracy (%) | macro F1 | κ | best epoch |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| protocol | decoder | optimiser | lr | accuracy (%) | macro F1 | κ | best epoch | per fold (%) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     key = lambda r: (r["protocol"], r["decoder"], r["optimizer"], r["lr"])  # noqa: E731
     for k, grp in itertools.groupby(sorted(rows, key=key), key=key):
         g = list(grp)
         m = {c: np.array([r[c] for r in g]) for c in ("accuracy", "macro_f1", "kappa", "best_epoch")}
         lines.append(f"| {k[0]} | {k[1]} | {k[2]} | {k[3]:g} | {100 * m['accuracy'].mean():.1f} ± "
                      f"{100 * m['accuracy'].std():.1f} | {m['macro_f1'].mean():.3f} | {m['kappa'].mean():.3f} ± "
-                     f"{m['kappa'].std():.3f} | {m['best_epoch'].mean():.0f} |")
+                     f"{m['kappa'].std():.3f} | {m['best_epoch'].mean():.0f} | "
+                     + ", ".join(f"{r['fold']} {100 * r['accuracy']:.1f}" for r in g) + " |")
     return "\n".join(lines) + "\n"
 
 
