@@ -1,6 +1,9 @@
 """Learning guarded in the default suite: a short training run of the environment's default PPO on each
-environment that learns within a minute or two on a 2-core CPU. The laparoscope and the car need millions of
-steps and stay in `tests/test_rl_slow.py` (`pytest -m slow`)."""
+environment that learns within a minute or two on a 2-core CPU. The thesis's laparoscope learns here on shorter
+episodes; the shaped laparoscope and the cars need millions of steps and stay in `tests/test_rl_slow.py`
+(`pytest -m slow`)."""
+
+import dataclasses
 
 import jax
 import numpy as np
@@ -47,3 +50,16 @@ def test_ppo_learns_fes_reach_at_the_studys_budget(name):
     ts, _ = jax.jit(ppo.train)(key)
     after = _greedy(ppo, ts, env, env.episode_steps)
     assert after.mean() > before.mean() + 0.8 * abs(before.mean()), (before, after)
+
+
+def test_ppo_learns_the_thesis_laparoscope_on_short_episodes():
+    """The thesis's laparoscope (eq. 3.1.2, no early termination) on 300-step episodes, 64 environments, 60,000
+    steps: the greedy policy must hold the tip on its targets (200 a step inside 15 mm). Seed 0 measured −7.7 →
+    1107 (seed 1: −0.3 → 503); an untrained policy scores at most 44 on any of the 16 episodes."""
+    env = make("lap_reach", episode_steps=300)
+    ppo = make_train(dataclasses.replace(DEFAULTS["lap_reach"], num_envs=64, total_timesteps=60_000), env)
+    key = jax.random.PRNGKey(0)
+    before = _greedy(ppo, ppo.init(key), env, env.episode_steps, n=16)
+    ts, _ = jax.jit(ppo.train)(key)
+    after = _greedy(ppo, ts, env, env.episode_steps, n=16)
+    assert before.mean() < 50.0 and after.mean() > 200.0, (before, after)
