@@ -12,7 +12,10 @@ flexion:
    gravity and the muscles' passive force (what makes the flexion start with the extensors letting go);
 4. at the start posture, each large muscle's normalised fibre length and passive force as a fraction of its
    maximal isometric force: MuJoCo's curve with myo-sim's parameters, beside the passive force-length curve of
-   OpenSim's Thelen (2003) muscle that MoBL was built with (strain 0.6 at F0, shape 4).
+   OpenSim's Thelen (2003) muscle that MoBL was built with (strain 0.6 at F0, shape 4);
+5. the three elbow flexors' EMG channels (biceps, brachialis, brachioradialis), each with the test's detector
+   (`tasks.signals.emg_onset_and_rise`): onset, envelope rise, and the lead of the first to rise and of the one
+   that rises most.
 
 The passive curve static optimisation counts on is `MyoConfig.passive_curve` (default Thelen's; `--passive mujoco`
 for MuJoCo's with myo-sim's parameters, the curve the population used before).
@@ -28,12 +31,12 @@ import dataclasses
 import jax
 import mujoco
 import numpy as np
-import scipy.signal
 
 from tasks import musculo, myo
 from tasks import signals as S
 
 CHANNELS = ("biceps_brachii", "brachialis", "brachioradialis", "triceps_brachii", "deltoideus_posterior")
+FLEXORS = ("biceps_brachii", "brachialis", "brachioradialis")
 
 
 def main() -> None:
@@ -56,22 +59,19 @@ def main() -> None:
     users, traits, jobs, dt = (captured[k] for k in ("users", "traits", "jobs", "dt"))
     arm = musculo.shared_arm()
     col = [arm.channel_names.index(n) for n in CHANNELS]
-    sos = scipy.signal.butter(4, 10.0, fs=S.EMG_HZ, output="sos")
     print(f"elbow flexion, unloaded, one repetition per user (myo.small_config(), emg_source='musculo', "
           f"passive_curve={passive!r})\n")
     print("user  EMD ms  2° motion s  biceps onset s  lead ms  test's band ms | excitation rest → peak of the "
           "first flexion: " + ", ".join(CHANNELS))
+    agonists = []
     for u in range(cfg.n_users):
         task = u * len(myo.MOVEMENTS)  # movement 0: elbow flexion, no load
         r, job = ds.raw[task][0], jobs[task]
-        env = scipy.signal.sosfiltfilt(sos, np.abs(r["emg"][:, 0]))
-        t_env = np.arange(len(env)) / S.EMG_HZ
-        q = r["encoders"][:, 2]
-        move_on = np.argmax(np.abs(q - q[0]) > np.deg2rad(2.0)) / S.ENCODER_HZ
-        seg = (t_env > 0.15) & (t_env < move_on + 0.3)
-        base = np.median(env[(t_env > 0.15) & (t_env < 0.25)])
-        emg_on = t_env[seg][np.argmax(env[seg] > base + 0.2 * (env[seg].max() - base))]
+        move_on = S.motion_onset(r["encoders"][:, 2])
+        emg_on = S.emg_onset(r["emg"][:, 0], move_on)
         emd = traits[u]["emd"]
+        flexors = {n: S.emg_onset_and_rise(r["emg"][:, arm.channel_names.index(n)], move_on) for n in FLEXORS}
+        agonists.append((u, emd, move_on, flexors))
         um = musculo.user_muscles(users[u], traits[u])
         inputs, _ = musculo.excitations(arm, musculo.user_model(arm, um, job["load_kg"]), job["q"], dt, um,
                                         cfg.assistance, cfg.so_hz, passive=passive)
@@ -81,6 +81,18 @@ def main() -> None:
         cells = ", ".join(f"{a:.3f} → {b:.3f}" for a, b in zip(rest, first, strict=True))
         print(f"{u:4d}  {1e3 * emd:6.0f}  {move_on:11.3f}  {emg_on:14.3f}  {1e3 * (move_on - emg_on):7.0f}  "
               f"{1e3 * (emd - 0.01):.0f} to {1e3 * (emd + 0.15):.0f} | {cells}")
+    print("\nthe elbow flexors' EMG channels, each by the same detector: onset s (envelope rise above rest); the "
+          "agonist's lead by two definitions, both looked at after the biceps alone lagged in one user (so neither "
+          "is the tested criterion): the first flexor channel to rise, and the channel whose envelope rises most\n")
+    print("user  EMD ms  2° motion s  " + "  ".join(f"{n:>24s}" for n in FLEXORS) + "  first: lead ms, in band  "
+          "largest rise: lead ms, in band")
+    for u, emd, move_on, flexors in agonists:
+        cells = "  ".join(f"{on:8.3f} ({rise:.4f}){'':7s}" for on, rise in flexors.values())
+        ends = []
+        for pick in (min(flexors, key=lambda n: flexors[n][0]), max(flexors, key=lambda n: flexors[n][1])):
+            lead = move_on - flexors[pick][0]
+            ends.append(f"{pick} {1e3 * lead:.0f}, {'yes' if emd - 0.01 < lead < emd + 0.15 else 'no'}")
+        print(f"{u:4d}  {1e3 * emd:6.0f}  {move_on:11.3f}  {cells}  {ends[0]:24s}  {ends[1]}")
 
     um = musculo.user_muscles(users[0], traits[0])
     m = musculo.user_model(arm, um, 0.0)

@@ -133,6 +133,30 @@ def causal_features(emg, gyro, enc, **options) -> np.ndarray:
     return StreamingFeatures(**options).push(emg, gyro, enc)
 
 
+def motion_onset(q: np.ndarray, threshold_deg: float = 2.0) -> float:
+    """Motion onset (s) of a joint's encoder stream `q` (n,) rad at ENCODER_HZ: its first excursion of
+    `threshold_deg` from the first sample."""
+    return float(np.argmax(np.abs(q - q[0]) > np.deg2rad(threshold_deg)) / ENCODER_HZ)
+
+
+def emg_onset(emg: np.ndarray, motion_on_s: float, settle_s: float = 0.15, fraction: float = 0.2) -> float:
+    """EMG onset (s) of one raw channel `emg` (n,) at EMG_HZ, measured offline as an analyst would: the 10 Hz
+    zero-phase envelope of the rectified signal crossing `fraction` of its rise above the rest level (the median
+    over [settle_s, settle_s + 0.1] s, after the arm settles) between `settle_s` and 0.3 s after `motion_on_s`."""
+    return emg_onset_and_rise(emg, motion_on_s, settle_s, fraction)[0]
+
+
+def emg_onset_and_rise(emg: np.ndarray, motion_on_s: float, settle_s: float = 0.15,
+                       fraction: float = 0.2) -> tuple[float, float]:
+    """`emg_onset` and the envelope's rise above its rest level in that segment (the channel's units)."""
+    env = scipy.signal.sosfiltfilt(lowpass_sos(EMG_HZ, 10.0), np.abs(emg))
+    t = np.arange(len(env)) / EMG_HZ
+    seg = (t > settle_s) & (t < motion_on_s + 0.3)
+    base = np.median(env[(t > settle_s) & (t < settle_s + 0.1)])
+    rise = env[seg].max() - base
+    return float(t[seg][np.argmax(env[seg] > base + fraction * rise)]), float(rise)
+
+
 def zscore_fit(x: np.ndarray, axis=0, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
     """Mean and std over `axis` (of training data only), std floored at eps."""
     x = np.asarray(x)

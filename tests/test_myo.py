@@ -4,7 +4,6 @@ import jax
 import myo_gap
 import numpy as np
 import pytest
-import scipy.signal
 
 from tasks import myo, myo_cache
 from tasks import signals as S
@@ -48,16 +47,10 @@ def test_emg_onset_precedes_motion_by_each_users_electromechanical_delay(ds):
     of the causal pipeline the decoders see), after the first 0.15 s in which the arm settles in the exoskeleton.
     Motion onset is a 2° excursion, which comes after the movement starts: the EMG leads it by more than the
     electromechanical delay, by at least that delay for every user."""
-    sos = scipy.signal.butter(4, 10.0, fs=S.EMG_HZ, output="sos")
     for user in range(8):
         r = ds.raw[user * 14][0]  # elbow flexion, unloaded
-        env = scipy.signal.sosfiltfilt(sos, np.abs(r["emg"][:, 0]))  # biceps
-        t_env = np.arange(len(env)) / S.EMG_HZ
-        q = r["encoders"][:, 2]
-        move_on = np.argmax(np.abs(q - q[0]) > np.deg2rad(2.0)) / S.ENCODER_HZ
-        seg = (t_env > 0.15) & (t_env < move_on + 0.3)  # the first cycle's onset
-        base = np.median(env[(t_env > 0.15) & (t_env < 0.25)])
-        emg_on = t_env[seg][np.argmax(env[seg] > base + 0.2 * (env[seg].max() - base))]
+        move_on = S.motion_onset(r["encoders"][:, 2])
+        emg_on = S.emg_onset(r["emg"][:, 0], move_on)  # biceps
         emd = myo.user_traits(ds.users[user], myo.small_config())["emd"]
         assert emd - 0.01 < move_on - emg_on < emd + 0.15, (user, move_on - emg_on, emd)
 
