@@ -32,7 +32,7 @@ GALLERY = [
                           "epochs, and the final loss of constant-acceleration extrapolation and the pooled ridge",
             "prediction.png": "the main job (EMG from each user's MyoSuite/MoBL arm): a held-out prediction of the "
                               "personalised decoder, 80 ms ahead"}),
-        ("s1_sensitivity", "python benchmarks/s1_sensitivity.py --passive mujoco --out results/s1_sensitivity", {
+        ("s1_sensitivity", "python benchmarks/s1_sensitivity.py --out results/s1_sensitivity", {
             "sensitivity.png": "what the EMG adds to the ridge regression on the IMU and encoders, for each variant "
                                "of the simulated physiology (delay, co-contraction, noise, envelope)"}),
         ("personalize_ninapro/calibrated", "exolab personalize --data ninapro --seeds 3", {
