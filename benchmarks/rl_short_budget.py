@@ -35,10 +35,12 @@ def main() -> None:
     env = make(a.env, **json.loads(a.env_kwargs))
     ppo = make_train(dataclasses.replace(DEFAULTS[a.env], total_timesteps=a.steps, num_envs=a.envs), env)
 
+    keys = jax.random.split(jax.random.PRNGKey(1), a.episodes)
+    evaluate = jax.jit(lambda params, stats: episode_returns(env, make_inference_fn(ppo)(params, stats), keys,
+                                                             env.episode_steps))  # compiled once for every call
+
     def greedy(ts):
-        pol = make_inference_fn(ppo)(ts.params, ts.obs_stats)
-        keys = jax.random.split(jax.random.PRNGKey(1), a.episodes)
-        r, n = jax.jit(lambda k: episode_returns(env, pol, k, env.episode_steps))(keys)
+        r, n = evaluate(ts.params, ts.obs_stats)
         return np.asarray(r), np.asarray(n)
 
     train = jax.jit(ppo.train)

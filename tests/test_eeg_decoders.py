@@ -112,7 +112,6 @@ def test_mcnemar_table_pairs_decoders_trained_alike_and_settings_of_one_decoder(
     assert "| within | astgcn adam 0.001 | astgcn radam 0.001 | 20 | 0 |" in md
 
 
-
 def test_results_table_gives_mean_sd_over_folds_and_each_fold():
     from exolab.bci import results_table
 
@@ -120,6 +119,7 @@ def test_results_table_gives_mean_sd_over_folds_and_each_fold():
              "macro_f1": 0.3, "kappa": 0.1, "best_epoch": 10} for f, a in (("S1", 0.2), ("S2", 0.4))]
     row = next(x for x in results_table(rows, "x").splitlines() if x.startswith("| cross"))
     assert row == "| cross | eegnet | adam | 0.001 | 30.0 ± 10.0 | 0.300 | 0.100 ± 0.000 | 10 | S1 20.0, S2 40.0 |"
+
 
 @pytest.fixture(scope="module")
 def two_subjects():

@@ -22,10 +22,11 @@ def _env(name):
     return make(name)
 
 
-def _greedy(ppo, ts, env, limit, n=10):
-    policy = make_inference_fn(ppo)(ts.params, ts.obs_stats)
-    rets, _ = jax.jit(lambda k: episode_returns(env, policy, k, limit))(jax.random.split(jax.random.PRNGKey(1), n))
-    return np.asarray(rets)
+def _greedy(ppo, env, limit, n=10):
+    """ts -> the greedy policy's returns (n,) on n fresh episodes; compiled once, the parameters as arguments."""
+    keys = jax.random.split(jax.random.PRNGKey(1), n)
+    run = jax.jit(lambda params, stats: episode_returns(env, make_inference_fn(ppo)(params, stats), keys, limit)[0])
+    return lambda ts: np.asarray(run(ts.params, ts.obs_stats))
 
 
 def test_ppo_learns_mountaincar():
@@ -34,7 +35,7 @@ def test_ppo_learns_mountaincar():
     env = make("mountaincar")
     ppo = make_train(DEFAULTS["mountaincar"], env)
     ts, _ = jax.jit(ppo.train)(jax.random.PRNGKey(0))
-    rets = _greedy(ppo, ts, env, env.max_steps)
+    rets = _greedy(ppo, env, env.max_steps)(ts)
     assert (rets > -200.0).mean() >= 0.8, rets
 
 
@@ -46,9 +47,10 @@ def test_ppo_learns_fes_reach_at_the_studys_budget(name):
     env = _env(name)
     ppo = make_train(DEFAULTS["fes"], env)
     key = jax.random.PRNGKey(0)
-    before = _greedy(ppo, ppo.init(key), env, env.episode_steps)
+    greedy = _greedy(ppo, env, env.episode_steps)
+    before = greedy(ppo.init(key))
     ts, _ = jax.jit(ppo.train)(key)
-    after = _greedy(ppo, ts, env, env.episode_steps)
+    after = greedy(ts)
     assert after.mean() > before.mean() + 0.8 * abs(before.mean()), (before, after)
 
 
@@ -59,7 +61,8 @@ def test_ppo_learns_the_thesis_laparoscope_on_short_episodes():
     env = make("lap_reach", episode_steps=300)
     ppo = make_train(dataclasses.replace(DEFAULTS["lap_reach"], num_envs=64, total_timesteps=60_000), env)
     key = jax.random.PRNGKey(0)
-    before = _greedy(ppo, ppo.init(key), env, env.episode_steps, n=16)
+    greedy = _greedy(ppo, env, env.episode_steps, n=16)
+    before = greedy(ppo.init(key))
     ts, _ = jax.jit(ppo.train)(key)
-    after = _greedy(ppo, ts, env, env.episode_steps, n=16)
+    after = greedy(ts)
     assert before.mean() < 50.0 and after.mean() > 200.0, (before, after)

@@ -55,7 +55,6 @@ def test_the_studys_causal_envelope_lags_a_step_by_about_85_ms():
     assert (np.argmax(fast[:, 0] > 0.5 * fast[-200:, 0].mean()) / S.EMG_HZ - 1.0) * 1e3 < lag_ms / 2
 
 
-
 def test_onset_detectors_find_a_burst_and_a_motion_where_they_start():
     rng = np.random.default_rng(0)
     t = np.arange(int(1.0 * S.EMG_HZ)) / S.EMG_HZ
@@ -64,6 +63,7 @@ def test_onset_detectors_find_a_burst_and_a_motion_where_they_start():
     assert 0.36 < on < 0.41 and rise > 0.5 and S.emg_onset(emg, 0.5) == on
     q = np.deg2rad(np.where(np.arange(500) / S.ENCODER_HZ >= 0.6, 5.0, 0.0))
     assert S.motion_onset(q) == pytest.approx(0.6)
+
 
 def test_imu_lowpass_and_zero_order_hold_onto_emg_time():
     t = np.arange(300) / S.IMU_HZ
